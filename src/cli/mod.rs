@@ -3,6 +3,7 @@
 //! non-zero exit code (never a panic trace for bad input).
 
 mod detect;
+mod eval;
 mod forward;
 mod load;
 mod model_args;
@@ -30,6 +31,8 @@ struct Cli {
 enum Command {
     /// Detect grasps in one RGB-D frame and print them (JSON or text).
     Detect(detect::DetectArgs),
+    /// Evaluate a model on a Cornell or Jacquard dataset (rectangle metric).
+    Eval(eval::EvalArgs),
     /// Run the network on tensor `x` of a safetensors file; write pos/cos/sin/width.
     Forward(forward::ForwardArgs),
     /// Parameter count, FLOPs per frame, layer table and shapes of a network.
@@ -53,6 +56,7 @@ pub fn main() -> ExitCode {
     init_logging();
     let result = match cli.command {
         Command::Detect(a) => detect::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Forward(a) => forward::run(a),
         Command::ModelInfo(a) => model_info::run(a),
         Command::Load(a) => load::run(a),

@@ -79,7 +79,7 @@ pub fn parse_rects(text: &str, what: &str) -> Result<Vec<GraspRect>> {
         };
         points.push((line_no, [num(x)?, num(y)?]));
     }
-    if points.len() % 4 != 0 {
+    if !points.len().is_multiple_of(4) {
         let last = points.last().map(|p| p.0).unwrap_or(0);
         return Err(Error::decode(
             what.to_string(),

@@ -258,7 +258,7 @@ mod tests {
     #[test]
     fn image_folds_partition_the_samples() {
         let d = ds(DatasetFormat::Cornell, &["01"; 23]);
-        let mut seen = vec![0; 23];
+        let mut seen = [0; 23];
         for k in 0..5 {
             let kind = SplitKind::ImageFold {
                 fold: k,
