@@ -9,6 +9,7 @@ pub mod config;
 pub mod error;
 pub mod geometry;
 pub mod image_io;
+pub mod kernels;
 pub mod load;
 pub mod map;
 pub mod model;

@@ -1,7 +1,8 @@
 //! GG-CNN: class `GGCNN` of dougsm/ggcnn (`models/ggcnn.py`), written from its
 //! model card. Three strided convs down to 1/12 resolution, three transposed
 //! convs back up (to `H + 1`), ReLU after each of the six, and four unpadded
-//! 2x2 heads that land on `H x W`. No BatchNorm, no dropout: `train` changes nothing.
+//! 2x2 heads that land on `H x W`. No BatchNorm, no dropout: `train` only picks the
+//! autograd-capable (unfused) path.
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -9,6 +10,7 @@ use candle_nn::VarBuilder;
 use super::grconvnet::GraspHeads;
 use super::layers::{Conv2d, ConvSpec, ConvTranspose2d, ConvTransposeSpec};
 use super::{GraspMaps, GraspNet};
+use crate::kernels::Act;
 
 #[derive(Clone, Debug)]
 pub struct Ggcnn {
@@ -56,7 +58,7 @@ impl Ggcnn {
 }
 
 impl GraspNet for Ggcnn {
-    fn forward_t(&self, x: &Tensor, _train: bool) -> Result<GraspMaps> {
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
         let (_, c, h, w) = x.dims4()?;
         // The decoder only lands back on H x W when H and W are multiples of 12.
         if c != self.input_channels || !h.is_multiple_of(12) || !w.is_multiple_of(12) {
@@ -65,6 +67,17 @@ impl GraspNet for Ggcnn {
                 self.input_channels,
                 x.dims()
             )
+        }
+        if !train {
+            let relu = |c: &Conv2d, x: &Tensor| c.forward_fused(x, None, Act::Relu, None);
+            let relu_t =
+                |c: &ConvTranspose2d, x: &Tensor| c.forward_fused(x, None, Act::Relu, None);
+            let x = relu(&self.conv3, &relu(&self.conv2, &relu(&self.conv1, x)?)?)?;
+            let x = relu_t(
+                &self.convt3,
+                &relu_t(&self.convt2, &relu_t(&self.convt1, &x)?)?,
+            )?;
+            return self.heads.forward_eval(&x);
         }
         let x = self.conv1.forward(x)?.relu()?;
         let x = self.conv2.forward(&x)?.relu()?;

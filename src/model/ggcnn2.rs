@@ -15,6 +15,7 @@ use super::grconvnet::GraspHeads;
 use super::layers::{resize_bilinear, Conv2d, ConvSpec};
 use super::summary::{self, LayerRecord};
 use super::{GraspMaps, GraspNet, ModelSpec};
+use crate::kernels::Act;
 
 /// Constructor arguments of `GGCNN2` (the published weights use the defaults).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -117,7 +118,7 @@ fn record(name: &str, kind: &str, x: &Tensor, y: &Tensor, flops_per_output: u64)
 }
 
 impl GraspNet for Ggcnn2 {
-    fn forward_t(&self, x: &Tensor, _train: bool) -> Result<GraspMaps> {
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
         let (_, c, h, w) = x.dims4()?;
         // Two floor-mode pools and two exact x2 upsamplings return to H x W only for multiples of 4.
         if c != self.cfg.input_channels
@@ -135,7 +136,8 @@ impl GraspNet for Ggcnn2 {
         let mut x = x.clone();
         for stage in &self.features {
             x = match stage {
-                Stage::ConvRelu(conv) => conv.forward(&x)?.relu()?,
+                Stage::ConvRelu(conv) if train => conv.forward(&x)?.relu()?,
+                Stage::ConvRelu(conv) => conv.forward_fused(&x, None, Act::Relu, None)?,
                 Stage::MaxPool2(name) => {
                     let y = x.max_pool2d(2)?;
                     // Three comparisons per output pixel.
@@ -151,6 +153,10 @@ impl GraspNet for Ggcnn2 {
                 }
             };
         }
-        self.heads.forward(&x)
+        if train {
+            self.heads.forward(&x)
+        } else {
+            self.heads.forward_eval(&x)
+        }
     }
 }

@@ -9,8 +9,11 @@
 use candle_core::{Module, ModuleT, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use super::layers::{BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d, ConvTransposeSpec, Dropout};
+use super::layers::{
+    forward_stacked, BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d, ConvTransposeSpec, Dropout,
+};
 use super::{GraspMaps, GraspNet, ModelSpec};
+use crate::kernels::{Act, PrepCache};
 
 /// Constructor arguments of `GenerativeResnet` that the weights depend on.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -62,6 +65,14 @@ impl ResidualBlock {
 
 impl ModuleT for ResidualBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !train {
+            let y = self
+                .conv1
+                .forward_fused(x, Some(&self.bn1), Act::Relu, None)?;
+            return self
+                .conv2
+                .forward_fused(&y, Some(&self.bn2), Act::None, Some(x));
+        }
         let y = conv_bn(x, &self.conv1, &self.bn1, train)?.relu()?;
         let y = conv_bn(&y, &self.conv2, &self.bn2, train)?;
         y + x
@@ -76,6 +87,8 @@ pub struct GraspHeads {
     cos: Conv2d,
     sin: Conv2d,
     width: Conv2d,
+    /// The four heads as one conv (eval).
+    fused: PrepCache,
 }
 
 impl GraspHeads {
@@ -86,12 +99,29 @@ impl GraspHeads {
             cos: Conv2d::new(vb.pp("cos_output"), spec)?,
             sin: Conv2d::new(vb.pp("sin_output"), spec)?,
             width: Conv2d::new(vb.pp("width_output"), spec)?,
+            fused: PrepCache::default(),
         })
     }
 
     /// Every head on the same features.
     pub fn forward(&self, x: &Tensor) -> Result<GraspMaps> {
         self.forward_each(|_| Ok(x.clone()))
+    }
+
+    /// Every head on the same features, as one stacked conv (inference).
+    pub fn forward_eval(&self, x: &Tensor) -> Result<GraspMaps> {
+        let convs = [&self.pos, &self.cos, &self.sin, &self.width];
+        let mut it = forward_stacked(&convs, &self.fused, x)?.into_iter();
+        let mut next = || {
+            it.next()
+                .ok_or_else(|| candle_core::Error::Msg("heads: four outputs expected".into()))
+        };
+        Ok(GraspMaps {
+            pos: next()?,
+            cos: next()?,
+            sin: next()?,
+            width: next()?,
+        })
     }
 
     /// Each head on its own view of the features (e.g. an independent dropout mask per head).
@@ -195,6 +225,28 @@ impl GraspNet for GrConvNet3 {
                 self.cfg.input_channels,
                 x.dims()
             )
+        }
+        if !train {
+            let x = self
+                .conv1
+                .forward_fused(x, Some(&self.bn1), Act::Relu, None)?;
+            let x = self
+                .conv2
+                .forward_fused(&x, Some(&self.bn2), Act::Relu, None)?;
+            let mut x = self
+                .conv3
+                .forward_fused(&x, Some(&self.bn3), Act::Relu, None)?;
+            for block in &self.res {
+                x = block.forward_t(&x, false)?;
+            }
+            let x = self
+                .conv4
+                .forward_fused(&x, Some(&self.bn4), Act::Relu, None)?;
+            let x = self
+                .conv5
+                .forward_fused(&x, Some(&self.bn5), Act::Relu, None)?;
+            let x = self.conv6.forward_fused(&x, None, Act::None, None)?;
+            return self.heads.forward_eval(&x);
         }
         let x = conv_bn(x, &self.conv1, &self.bn1, train)?.relu()?;
         let x = conv_bn(&x, &self.conv2, &self.bn2, train)?.relu()?;

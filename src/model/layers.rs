@@ -8,6 +8,7 @@ use candle_core::{DType, Module, ModuleT, Result, Tensor, D};
 use candle_nn::{BatchNormConfig, VarBuilder};
 
 use super::summary::{self, LayerRecord};
+use crate::kernels::{self, Act, Affine, ConvParams, ConvTParams, PrepCache, Prepared};
 
 /// Hyper-parameters of a 2-D convolution, PyTorch semantics.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -83,6 +84,8 @@ pub struct Conv2d {
     spec: ConvSpec,
     weight: Tensor,
     bias: Option<Tensor>,
+    /// Eval-mode form with the following BatchNorm (if any) folded in.
+    fused: PrepCache,
 }
 
 impl Conv2d {
@@ -119,6 +122,7 @@ impl Conv2d {
             spec,
             weight,
             bias,
+            fused: PrepCache::default(),
         })
     }
 
@@ -133,41 +137,141 @@ impl Conv2d {
     }
 }
 
+impl Conv2d {
+    fn params(&self) -> ConvParams {
+        ConvParams {
+            stride: self.spec.stride,
+            padding: self.spec.padding,
+            dilation: self.spec.dilation,
+        }
+    }
+
+    fn record(&self, x: &Tensor, y: &Tensor) -> Result<()> {
+        let s = &self.spec;
+        let params = self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
+        let (_, _, oh, ow) = y.dims4()?;
+        let macs = s.out_channels * oh * ow * (s.in_channels / s.groups) * s.kernel.0 * s.kernel.1;
+        summary::record(LayerRecord::new(
+            &self.name,
+            "Conv2d",
+            x,
+            y,
+            params,
+            2 * macs as u64,
+        ));
+        Ok(())
+    }
+
+    /// Inference: `act(bn(conv(x))) + residual` in one pass, BatchNorm folded
+    /// into the weights (eval statistics). Takes the unfused layers where the
+    /// kernels do not apply or a layer table is being recorded.
+    pub fn forward_fused(
+        &self,
+        x: &Tensor,
+        bn: Option<&BatchNorm2d>,
+        act: Act,
+        residual: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let prep = if summary::recording() || self.spec.groups != 1 || !kernels::serves(&[x]) {
+            None
+        } else {
+            let mut src = vec![&self.weight];
+            src.extend(self.bias.as_ref());
+            src.extend(bn.map(|b| b.inner().running_mean()));
+            self.fused.get(&src, || {
+                let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
+                Prepared::conv(
+                    &self.weight,
+                    self.bias.as_ref(),
+                    self.params(),
+                    aff.as_ref(),
+                )
+            })?
+        };
+        match prep {
+            Some(p) => p.forward(x, act, residual),
+            None => {
+                let mut y = self.forward(x)?;
+                if let Some(bn) = bn {
+                    y = bn.forward_t(&y, false)?;
+                }
+                finish_unfused(y, act, residual)
+            }
+        }
+    }
+}
+
+/// The unfused tail of a fused layer: activation, then the residual.
+fn finish_unfused(y: Tensor, act: Act, residual: Option<&Tensor>) -> Result<Tensor> {
+    let y = match act {
+        Act::None => y,
+        Act::Relu => y.relu()?,
+        Act::Gelu => gelu_tanh(&y)?,
+    };
+    match residual {
+        Some(r) => y + r,
+        None => Ok(y),
+    }
+}
+
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let s = &self.spec;
-        let (ph, pw) = s.padding;
-        // candle pads both axes by one value; pad explicitly when they differ.
-        let (x_in, pad) = if ph == pw {
-            (x.clone(), ph)
-        } else {
-            (
-                x.pad_with_zeros(D::Minus2, ph, ph)?
-                    .pad_with_zeros(D::Minus1, pw, pw)?,
-                0,
-            )
-        };
-        let mut y = x_in.conv2d(&self.weight, pad, s.stride, s.dilation, s.groups)?;
-        if let Some(b) = &self.bias {
-            y = y.broadcast_add(&b.reshape((1, s.out_channels, 1, 1))?)?;
-        }
+        let y = kernels::conv2d(
+            x,
+            &self.weight,
+            self.bias.as_ref(),
+            &self.params(),
+            self.spec.groups,
+        )?;
         if summary::recording() {
-            let params =
-                self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
-            let (_, _, oh, ow) = y.dims4()?;
-            let macs =
-                s.out_channels * oh * ow * (s.in_channels / s.groups) * s.kernel.0 * s.kernel.1;
-            summary::record(LayerRecord::new(
-                &self.name,
-                "Conv2d",
-                x,
-                &y,
-                params,
-                2 * macs as u64,
-            ));
+            self.record(x, &y)?;
         }
         Ok(y)
     }
+}
+
+/// Several convs over the same input (the four output heads) as one conv with
+/// their outputs stacked, one tensor per conv. Eval only (no autograd).
+pub fn forward_stacked(convs: &[&Conv2d], cache: &PrepCache, x: &Tensor) -> Result<Vec<Tensor>> {
+    let same = convs
+        .windows(2)
+        .all(|w| w[0].spec == w[1].spec && w[0].bias.is_some() == w[1].bias.is_some());
+    if summary::recording()
+        || !same
+        || convs.is_empty()
+        || convs[0].spec.groups != 1
+        || !kernels::serves(&[x])
+    {
+        return convs.iter().map(|c| c.forward(x)).collect();
+    }
+    let mut src: Vec<&Tensor> = convs.iter().map(|c| &c.weight).collect();
+    src.extend(convs.iter().filter_map(|c| c.bias.as_ref()));
+    let prep = cache.get(&src, || {
+        let w = Tensor::cat(&convs.iter().map(|c| &c.weight).collect::<Vec<_>>(), 0)?;
+        let b = match convs[0].bias {
+            Some(_) => Some(Tensor::cat(
+                &convs
+                    .iter()
+                    .filter_map(|c| c.bias.as_ref())
+                    .collect::<Vec<_>>(),
+                0,
+            )?),
+            None => None,
+        };
+        Prepared::conv(&w, b.as_ref(), convs[0].params(), None)
+    })?;
+    let Some(prep) = prep else {
+        return convs.iter().map(|c| c.forward(x)).collect();
+    };
+    let y = prep.forward(x, Act::None, None)?;
+    let mut outs = Vec::with_capacity(convs.len());
+    let mut at = 0;
+    for c in convs {
+        let n = c.spec.out_channels;
+        outs.push(y.narrow(1, at, n)?.contiguous()?);
+        at += n;
+    }
+    Ok(outs)
 }
 
 /// `nn.ConvTranspose2d`: weight `[in, out, k, k]` (PyTorch layout), bias `[out]`.
@@ -183,6 +287,7 @@ pub struct ConvTranspose2d {
     dilation: usize,
     weight: Tensor,
     bias: Option<Tensor>,
+    fused: PrepCache,
 }
 
 /// Hyper-parameters of a transposed convolution, PyTorch semantics.
@@ -256,25 +361,62 @@ impl ConvTranspose2d {
             dilation: spec.dilation,
             weight,
             bias,
+            fused: PrepCache::default(),
         })
     }
     pub fn weight(&self) -> &Tensor {
         &self.weight
     }
+
+    fn params(&self) -> ConvTParams {
+        ConvTParams {
+            stride: self.stride,
+            padding: (self.padding, self.padding),
+            output_padding: (self.output_padding, self.output_padding),
+            dilation: self.dilation,
+        }
+    }
+
+    /// Inference: `act(bn(conv_t(x))) + residual` in one pass (see [`Conv2d::forward_fused`]).
+    pub fn forward_fused(
+        &self,
+        x: &Tensor,
+        bn: Option<&BatchNorm2d>,
+        act: Act,
+        residual: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let prep = if summary::recording() || !kernels::serves(&[x]) {
+            None
+        } else {
+            let mut src = vec![&self.weight];
+            src.extend(self.bias.as_ref());
+            src.extend(bn.map(|b| b.inner().running_mean()));
+            self.fused.get(&src, || {
+                let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
+                Prepared::conv_t(
+                    &self.weight,
+                    self.bias.as_ref(),
+                    self.params(),
+                    aff.as_ref(),
+                )
+            })?
+        };
+        match prep {
+            Some(p) => p.forward(x, act, residual),
+            None => {
+                let mut y = self.forward(x)?;
+                if let Some(bn) = bn {
+                    y = bn.forward_t(&y, false)?;
+                }
+                finish_unfused(y, act, residual)
+            }
+        }
+    }
 }
 
 impl Module for ConvTranspose2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut y = x.conv_transpose2d(
-            &self.weight,
-            self.padding,
-            self.output_padding,
-            self.stride,
-            self.dilation,
-        )?;
-        if let Some(b) = &self.bias {
-            y = y.broadcast_add(&b.reshape((1, self.out_channels, 1, 1))?)?;
-        }
+        let y = kernels::conv_transpose2d(x, &self.weight, self.bias.as_ref(), &self.params())?;
         if summary::recording() {
             let params =
                 self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
@@ -413,8 +555,8 @@ impl ModuleT for Dropout {
 
 /// GELU with the tanh approximation (`nn.GELU(approximate="tanh")`).
 pub fn gelu_tanh(x: &Tensor) -> Result<Tensor> {
-    // candle's `gelu` is the tanh approximation; `gelu_erf` is the exact one.
-    x.gelu()
+    // candle's `gelu` (the tanh form too) runs single-threaded with a scalar tanh.
+    kernels::gelu(x)
 }
 
 /// Bilinear resize of `[N, C, H, W]` to `(out_h, out_w)`, PyTorch

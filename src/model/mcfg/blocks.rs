@@ -5,6 +5,7 @@
 use candle_core::{Module, ModuleT, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
+use crate::kernels::Act;
 use crate::model::layers::{
     gelu_tanh, BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d, ConvTransposeSpec,
 };
@@ -26,7 +27,11 @@ impl CbgBlock {
 
 impl ModuleT for CbgBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        gelu_tanh(&self.bn.forward_t(&self.conv.forward(x)?, train)?)
+        if train {
+            gelu_tanh(&self.bn.forward_t(&self.conv.forward(x)?, train)?)
+        } else {
+            self.conv.forward_fused(x, Some(&self.bn), Act::Gelu, None)
+        }
     }
 }
 
@@ -47,7 +52,11 @@ impl TbgBlock {
 
 impl ModuleT for TbgBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        gelu_tanh(&self.bn.forward_t(&self.conv.forward(x)?, train)?)
+        if train {
+            gelu_tanh(&self.bn.forward_t(&self.conv.forward(x)?, train)?)
+        } else {
+            self.conv.forward_fused(x, Some(&self.bn), Act::Gelu, None)
+        }
     }
 }
 
@@ -75,6 +84,14 @@ impl ResBlock {
 
 impl ModuleT for ResBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !train {
+            let y = self
+                .conv1
+                .forward_fused(x, Some(&self.bn1), Act::Gelu, None)?;
+            return self
+                .conv2
+                .forward_fused(&y, Some(&self.bn2), Act::None, Some(x));
+        }
         let y = gelu_tanh(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
         let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train)?;
         x + y

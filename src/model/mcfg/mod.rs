@@ -15,8 +15,9 @@ pub mod msfem;
 use candle_core::{Module, ModuleT, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use super::layers::{cat_channels, Conv2d, ConvSpec, ConvTransposeSpec, Dropout};
+use super::layers::{cat_channels, forward_stacked, Conv2d, ConvSpec, ConvTransposeSpec, Dropout};
 use super::{GraspMaps, GraspNet, McfgVariant, ModelSpec};
+use crate::kernels::PrepCache;
 pub use blocks::{CbgBlock, ResBlock, TbgBlock};
 pub use cfam::{Cfam, CfamConfig};
 pub use msfem::{Msfem, MsfemBranch, MsfemConfig};
@@ -72,6 +73,8 @@ pub struct McfgNet {
     fuse3: CbgBlock,
     dec3: TbgBlock,
     heads: [Conv2d; 4],
+    /// The four heads as one conv (eval).
+    heads_fused: PrepCache,
     dropout: Dropout,
 }
 
@@ -126,6 +129,7 @@ impl McfgNet {
                 head("sin_output")?,
                 head("width_output")?,
             ],
+            heads_fused: PrepCache::default(),
             dropout: Dropout { p: cfg.dropout },
         })
     }
@@ -179,6 +183,19 @@ impl GraspNet for McfgNet {
             .forward_t(&cat_channels(&[&y, &skip_full])?, train)?;
         let y = self.dec3.forward_t(&y, train)?;
 
+        if !train {
+            let h = &self.heads;
+            let [pos, cos, sin, width]: [Tensor; 4] =
+                forward_stacked(&[&h[0], &h[1], &h[2], &h[3]], &self.heads_fused, &y)?
+                    .try_into()
+                    .map_err(|_| candle_core::Error::Msg("MCFG-Net: four heads expected".into()))?;
+            return Ok(GraspMaps {
+                pos,
+                cos,
+                sin,
+                width,
+            });
+        }
         let head = |i: usize| -> Result<Tensor> {
             self.heads[i].forward(&self.dropout.forward_t(&y, train)?)
         };

@@ -9,6 +9,7 @@ use candle_core::{Module, ModuleT, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::blocks::adaptive_max_pool2d;
+use crate::kernels::Act;
 use crate::model::layers::{gelu_tanh, resize_bilinear, BatchNorm2d, Conv2d, ConvSpec};
 
 /// Width and split of an MSFEM.
@@ -68,9 +69,16 @@ impl ModuleT for MsfemBranch {
         } else {
             adaptive_max_pool2d(x, ph, pw)?
         };
-        let d = self.pw.forward(&self.dw.forward(&p)?)?;
-        let d = gelu_tanh(&self.bn.forward_t(&d, train)?)?;
-        let y = (&d + self.conv5x1.forward(&self.conv1x5.forward(&d)?)?)?;
+        let y = if train {
+            let d = self.pw.forward(&self.dw.forward(&p)?)?;
+            let d = gelu_tanh(&self.bn.forward_t(&d, train)?)?;
+            (&d + self.conv5x1.forward(&self.conv1x5.forward(&d)?)?)?
+        } else {
+            let d = self.dw.forward(&p)?;
+            let d = self.pw.forward_fused(&d, Some(&self.bn), Act::Gelu, None)?;
+            let e = self.conv1x5.forward_fused(&d, None, Act::None, None)?;
+            self.conv5x1.forward_fused(&e, None, Act::None, Some(&d))?
+        };
         if self.factor == 1 {
             Ok(y)
         } else {

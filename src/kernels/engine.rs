@@ -1,0 +1,321 @@
+//! The stride-1 convolution engine every kernel reduces to.
+//!
+//! The input is gathered once into a zero-padded buffer (`Geom` says how:
+//! padding offsets, and a space-to-depth phase split for strided convs), so
+//! that output pixel `(gy, gx)` of tap `(a, b)` reads padded pixel
+//! `(gy + a*dh, gx + b*dw)`. With the padded row width `wp` as the output row
+//! stride, one tap over a band of output rows is then one GEMM over a
+//! contiguous span of the padded buffer (no im2col matrix); the columns past
+//! the grid width are wrap-around garbage that the epilogue never reads.
+
+use gemm::Parallelism;
+use rayon::prelude::*;
+use std::cell::RefCell;
+
+/// Geometry of one engine call. The padded buffer has `n * kc` planes of
+/// `hp x wp`, plane `(c, ry, rx)` of image `n` holding
+/// `x[n, c, s*i + ry - top, s*j + rx - left]` (zero outside the input).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Geom {
+    pub n: usize,
+    pub c: usize,
+    pub h: usize,
+    pub w: usize,
+    pub s: usize,
+    pub top: isize,
+    pub left: isize,
+    pub kh: usize,
+    pub kw: usize,
+    pub dh: usize,
+    pub dw: usize,
+    pub gh: usize,
+    pub gw: usize,
+}
+
+impl Geom {
+    pub fn kc(&self) -> usize {
+        self.c * self.s * self.s
+    }
+    pub fn hp(&self) -> usize {
+        self.gh + self.dh * (self.kh - 1)
+    }
+    pub fn wp(&self) -> usize {
+        self.gw + self.dw * (self.kw - 1)
+    }
+    pub fn plane(&self) -> usize {
+        self.hp() * self.wp()
+    }
+    pub fn taps(&self) -> usize {
+        self.kh * self.kw
+    }
+    /// The input already is the padded buffer (no copy needed).
+    fn is_identity(&self) -> bool {
+        self.s == 1 && self.top == 0 && self.left == 0 && self.hp() == self.h && self.wp() == self.w
+    }
+}
+
+/// Raw pointer that may cross rayon tasks; every user writes disjoint ranges.
+#[derive(Clone, Copy)]
+pub(crate) struct SyncPtr(pub *mut f32);
+unsafe impl Send for SyncPtr {}
+unsafe impl Sync for SyncPtr {}
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Run `f` with a per-thread scratch slice of `len` floats (contents undefined).
+pub(crate) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with(|cell| {
+        let mut v = cell.take();
+        if v.len() < len {
+            v.resize(len, 0.0);
+        }
+        let r = f(&mut v[..len]);
+        cell.replace(v);
+        r
+    })
+}
+
+/// The padded buffer of `x` (`[n, c, h, w]`), or `x` itself when no padding is needed.
+pub(crate) fn padded<'a>(x: &'a [f32], g: &Geom) -> std::borrow::Cow<'a, [f32]> {
+    if g.is_identity() {
+        return std::borrow::Cow::Borrowed(x);
+    }
+    let (hp, wp, s) = (g.hp(), g.wp(), g.s);
+    // Slack past the last plane: the last band's garbage columns read up to
+    // (kw-1)*dw elements beyond it.
+    let mut buf = vec![0f32; g.n * g.kc() * hp * wp + wp];
+    let planes = buf[..g.n * g.kc() * hp * wp].par_chunks_mut(hp * wp);
+    planes.enumerate().for_each(|(pi, plane)| {
+        let (n, cp) = (pi / g.kc(), pi % g.kc());
+        let (c, ry, rx) = (cp / (s * s), (cp / s) % s, cp % s);
+        let src = &x[(n * g.c + c) * g.h * g.w..][..g.h * g.w];
+        for i in 0..hp {
+            let y = (s * i + ry) as isize - g.top;
+            if y < 0 || y >= g.h as isize {
+                continue;
+            }
+            let row = &src[y as usize * g.w..][..g.w];
+            let dst = &mut plane[i * wp..][..wp];
+            if s == 1 {
+                // Padded columns j with 0 <= j - left < w.
+                let j0 = g.left.max(0) as usize;
+                let x0 = (-g.left).max(0) as usize;
+                if j0 < wp && x0 < g.w {
+                    let len = (wp - j0).min(g.w - x0);
+                    dst[j0..j0 + len].copy_from_slice(&row[x0..x0 + len]);
+                }
+            } else {
+                for (j, d) in dst.iter_mut().enumerate() {
+                    let xx = (s * j + rx) as isize - g.left;
+                    if xx >= 0 && (xx as usize) < g.w {
+                        *d = row[xx as usize];
+                    }
+                }
+            }
+        }
+    });
+    std::borrow::Cow::Owned(buf)
+}
+
+/// `dst[m x n] (= dst +) lhs[m x k] * rhs[k x n]`, strides in elements.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) unsafe fn sgemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_rs: isize,
+    dst_cs: isize,
+    accumulate: bool,
+    lhs: *const f32,
+    lhs_rs: isize,
+    lhs_cs: isize,
+    rhs: *const f32,
+    rhs_rs: isize,
+    rhs_cs: isize,
+    par: Parallelism,
+) {
+    gemm::gemm(
+        m, n, k, dst, dst_cs, dst_rs, accumulate, lhs, lhs_cs, lhs_rs, rhs, rhs_cs, rhs_rs, 1.0,
+        1.0, false, false, false, par,
+    )
+}
+
+/// Rows per band so that one task's working set stays within about `budget` bytes,
+/// then evened out so the batch's bands split well over the threads.
+pub(crate) fn band_rows(gh: usize, n: usize, row_bytes: usize, budget: usize) -> usize {
+    let threads = super::num_threads();
+    let mut r = (budget / row_bytes.max(1)).clamp(1, gh.max(1));
+    let mut nb = gh.div_ceil(r);
+    if n * nb < 4 * threads {
+        nb = (4 * threads).div_ceil(n).min(gh.max(1));
+    }
+    r = gh.div_ceil(nb.max(1));
+    r.max(1)
+}
+
+/// Packed weights for the engine: `taps` blocks of `[m][kc]`, tap-major
+/// (`(a, b)` row-major over the engine kernel).
+pub(crate) struct Packed {
+    pub m: usize,
+    pub kc: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub data: Vec<f32>,
+}
+
+impl Packed {
+    /// `get(m, c, a, b)` is the engine weight of output row `m`, channel `c`, tap `(a, b)`.
+    pub fn new(
+        m: usize,
+        kc: usize,
+        kh: usize,
+        kw: usize,
+        get: impl Fn(usize, usize, usize, usize) -> f32,
+    ) -> Packed {
+        let mut data = vec![0f32; kh * kw * m * kc];
+        for a in 0..kh {
+            for b in 0..kw {
+                let blk = &mut data[(a * kw + b) * m * kc..][..m * kc];
+                for mi in 0..m {
+                    for c in 0..kc {
+                        blk[mi * kc + c] = get(mi, c, a, b);
+                    }
+                }
+            }
+        }
+        Packed {
+            m,
+            kc,
+            kh,
+            kw,
+            data,
+        }
+    }
+}
+
+/// Writes one finished band: `z` holds `m` rows of `rows * wp` values
+/// (row stride `zld`) for grid rows `gy0..gy0 + rows` of image `n`.
+pub(crate) trait Epilogue: Sync {
+    fn apply(&self, n: usize, gy0: usize, rows: usize, z: &mut [f32], zld: usize, wp: usize);
+}
+
+/// `z = conv(x)` band by band on the engine, handing each band to `epi`.
+pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
+    debug_assert_eq!(w.kc, g.kc());
+    debug_assert_eq!((w.kh, w.kw), (g.kh, g.kw));
+    let xp = padded(x, g);
+    let xp: &[f32] = &xp;
+    let (kc, m, wp, plane) = (g.kc(), w.m, g.wp(), g.plane());
+    let row_bytes = 4 * wp * (m + kc);
+    let r = band_rows(g.gh, g.n, row_bytes, 1 << 20);
+    let nb = g.gh.div_ceil(r);
+    (0..g.n * nb).into_par_iter().for_each(|t| {
+        let (n, gy0) = (t / nb, (t % nb) * r);
+        let rows = r.min(g.gh - gy0);
+        let cols = rows * wp;
+        with_scratch(m * cols, |z| {
+            let img = &xp[n * kc * plane..];
+            for a in 0..g.kh {
+                for b in 0..g.kw {
+                    let tap = a * g.kw + b;
+                    let off = (gy0 + a * g.dh) * wp + b * g.dw;
+                    // SAFETY: reads stay within the padded buffer plus its slack
+                    // (see `padded`); z has m * cols elements.
+                    unsafe {
+                        sgemm(
+                            m,
+                            cols,
+                            kc,
+                            z.as_mut_ptr(),
+                            cols as isize,
+                            1,
+                            tap > 0,
+                            w.data[tap * m * kc..].as_ptr(),
+                            kc as isize,
+                            1,
+                            img[off..].as_ptr(),
+                            plane as isize,
+                            1,
+                            Parallelism::None,
+                        )
+                    }
+                }
+            }
+            epi.apply(n, gy0, rows, z, cols, wp);
+        });
+    });
+}
+
+/// Weight gradient of the engine conv: `dw[tap][o][c] = sum G[n,o,gy,gx] *
+/// xpad[n,c,gy+a*dh,gx+b*dw]`, with `grad` `[n, o, gh, gw]`. Bands of output
+/// rows are the reduction chunks, so each stays in cache for all taps.
+pub(crate) fn grad_weight(x: &[f32], g: &Geom, grad: &[f32], o: usize) -> Vec<f32> {
+    let xp = padded(x, g);
+    let xp: &[f32] = &xp;
+    let (kc, wp, plane, taps) = (g.kc(), g.wp(), g.plane(), g.taps());
+    let row_bytes = 4 * wp * (o + kc);
+    let r = band_rows(g.gh, g.n, row_bytes, 1 << 20);
+    let nb = g.gh.div_ceil(r);
+    let size = taps * o * kc;
+    (0..g.n * nb)
+        .into_par_iter()
+        .fold(
+            || vec![0f32; size],
+            |mut acc, t| {
+                let (n, gy0) = (t / nb, (t % nb) * r);
+                let rows = r.min(g.gh - gy0);
+                let cols = rows * wp;
+                with_scratch(o * cols, |gb| {
+                    // The band of the gradient at the padded row width, zero in
+                    // the garbage columns so they contribute nothing.
+                    for oi in 0..o {
+                        let src = &grad[((n * o + oi) * g.gh + gy0) * g.gw..];
+                        let dst = &mut gb[oi * cols..][..cols];
+                        for rr in 0..rows {
+                            let d = &mut dst[rr * wp..][..wp];
+                            d[..g.gw].copy_from_slice(&src[rr * g.gw..][..g.gw]);
+                            d[g.gw..].fill(0.0);
+                        }
+                    }
+                    let img = &xp[n * kc * plane..];
+                    for a in 0..g.kh {
+                        for b in 0..g.kw {
+                            let tap = a * g.kw + b;
+                            let off = (gy0 + a * g.dh) * wp + b * g.dw;
+                            // SAFETY: as in `forward`; acc has taps * o * kc elements.
+                            unsafe {
+                                sgemm(
+                                    o,
+                                    kc,
+                                    cols,
+                                    acc[tap * o * kc..].as_mut_ptr(),
+                                    kc as isize,
+                                    1,
+                                    true,
+                                    gb.as_ptr(),
+                                    cols as isize,
+                                    1,
+                                    img[off..].as_ptr(),
+                                    1,
+                                    plane as isize,
+                                    Parallelism::None,
+                                )
+                            }
+                        }
+                    }
+                });
+                acc
+            },
+        )
+        .reduce(
+            || vec![0f32; size],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            },
+        )
+}

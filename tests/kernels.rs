@@ -1,0 +1,256 @@
+//! The CPU kernels against candle's stock ops (PyTorch semantics): forward
+//! and the gradients of input, weight and bias, on odd shapes, batch 1 and 8,
+//! every stride / padding / dilation / group combination the networks use.
+
+use candle_core::{Device, Tensor, Var};
+use graspd::kernels::{self, Act, Affine, ConvParams, ConvTParams, Prepared};
+
+/// Deterministic values in [-1, 1) (a 64-bit LCG; no rand dependency).
+fn rand(shape: &[usize], seed: u64) -> Tensor {
+    let n: usize = shape.iter().product();
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let v: Vec<f32> = (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect();
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+/// Largest difference relative to the reference's magnitude (at least 1).
+fn rel_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    let a: Vec<f32> = a.flatten_all().unwrap().to_vec1().unwrap();
+    let b: Vec<f32> = b.flatten_all().unwrap().to_vec1().unwrap();
+    let scale = b.iter().fold(1f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(&b)
+        .fold(0f32, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
+type Forward<'a> = &'a dyn Fn(&Tensor, &Tensor, &Tensor) -> candle_core::Result<Tensor>;
+
+/// Forward and all three gradients of `ours` against `theirs` under a random
+/// linear loss; returns the worst relative difference.
+fn compare(
+    x: &[usize],
+    w: &[usize],
+    cout: usize,
+    ours: Forward,
+    theirs: Forward,
+    seed: u64,
+) -> f32 {
+    let xv = Var::from_tensor(&rand(x, seed)).unwrap();
+    let wv = Var::from_tensor(&rand(w, seed + 1)).unwrap();
+    let mut worst = 0f32;
+    let run = |f: Forward, bv: &Var| {
+        let y = f(xv.as_tensor(), wv.as_tensor(), bv.as_tensor()).unwrap();
+        let r = rand(y.dims(), seed + 7);
+        let grads = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let g = |v: &Var| grads.get(v.as_tensor()).expect("gradient missing").clone();
+        (y, g(&xv), g(&wv), g(bv))
+    };
+    let bv = Var::from_tensor(&rand(&[cout], seed + 2)).unwrap();
+    let (y1, gx1, gw1, gb1) = run(ours, &bv);
+    let (y2, gx2, gw2, gb2) = run(theirs, &bv);
+    for (name, a, b) in [
+        ("y", &y1, &y2),
+        ("dx", &gx1, &gx2),
+        ("dw", &gw1, &gw2),
+        ("db", &gb1, &gb2),
+    ] {
+        let d = rel_diff(a, b);
+        assert!(
+            d < 1e-4,
+            "{name}: relative difference {d} (x {x:?}, w {w:?})"
+        );
+        worst = worst.max(d);
+    }
+    worst
+}
+
+fn conv_case(
+    n: usize,
+    (c, h, wd): (usize, usize, usize),
+    (o, kh, kw): (usize, usize, usize),
+    p: ConvParams,
+    groups: usize,
+) {
+    let ours = move |x: &Tensor, w: &Tensor, b: &Tensor| kernels::conv2d(x, w, Some(b), &p, groups);
+    let theirs = move |x: &Tensor, w: &Tensor, b: &Tensor| {
+        let y = kernels::stock_conv2d(x, w, None, &p, groups)?;
+        y.broadcast_add(&b.reshape((1, (), 1, 1))?)
+    };
+    let d = compare(
+        &[n, c, h, wd],
+        &[o, c / groups, kh, kw],
+        o,
+        &ours,
+        &theirs,
+        (n * 31 + c * 7 + kh) as u64,
+    );
+    println!("conv n{n} c{c} {h}x{wd} -> o{o} {kh}x{kw} {p:?} g{groups}: {d:.2e}");
+}
+
+fn cp(stride: usize, padding: (usize, usize), dilation: usize) -> ConvParams {
+    ConvParams {
+        stride,
+        padding,
+        dilation,
+    }
+}
+
+#[test]
+fn conv2d_matches_candle_forward_and_gradients() {
+    for n in [1, 8] {
+        // MCFG-Net / GR-ConvNet: 9x9 same, 4x4/s2, 3x3 same, 1x1, 2x2 heads.
+        conv_case(n, (4, 17, 19), (6, 9, 9), cp(1, (4, 4), 1), 1);
+        conv_case(n, (6, 15, 17), (10, 4, 4), cp(2, (1, 1), 1), 1);
+        conv_case(n, (5, 11, 13), (7, 3, 3), cp(1, (1, 1), 1), 1);
+        conv_case(n, (9, 7, 10), (3, 1, 1), cp(1, (0, 0), 1), 1);
+        conv_case(n, (5, 9, 8), (4, 2, 2), cp(1, (0, 0), 1), 1);
+    }
+    // CFAM's dilated 3x3s, GG-CNN2's dilated 5x5s and 11x11.
+    for d in [2, 3] {
+        conv_case(2, (6, 13, 12), (6, 3, 3), cp(1, (d, d), d), 1);
+    }
+    conv_case(1, (3, 21, 20), (5, 5, 5), cp(1, (4, 4), 2), 1);
+    conv_case(1, (3, 35, 33), (4, 5, 5), cp(1, (8, 8), 4), 1);
+    conv_case(1, (1, 23, 25), (4, 11, 11), cp(1, (5, 5), 1), 1);
+    // MSFEM's asymmetric pair (per-axis padding) and depthwise 3x3.
+    conv_case(3, (8, 7, 9), (8, 1, 5), cp(1, (0, 2), 1), 1);
+    conv_case(3, (8, 9, 7), (8, 5, 1), cp(1, (2, 0), 1), 1);
+    conv_case(2, (8, 7, 6), (8, 3, 3), cp(1, (1, 1), 1), 8);
+    conv_case(1, (8, 5, 5), (8, 3, 3), cp(1, (2, 1), 2), 8);
+    // GG-CNN's strided encoder: 9x9/s3, 5x5/s2, 3x3/s2 (odd sizes leave a remainder;
+    // the same one on both axes, since candle's own conv backward assumes that).
+    conv_case(2, (1, 25, 28), (4, 9, 9), cp(3, (3, 3), 1), 1);
+    conv_case(2, (4, 13, 15), (3, 5, 5), cp(2, (2, 2), 1), 1);
+    conv_case(2, (3, 7, 9), (4, 3, 3), cp(2, (1, 1), 1), 1);
+    // Grouped (not depthwise) takes the stock path; still goes through the dispatcher.
+    conv_case(1, (6, 7, 7), (4, 3, 3), cp(1, (1, 1), 1), 2);
+}
+
+fn convt_case(n: usize, (c, h, wd): (usize, usize, usize), (o, k): (usize, usize), p: ConvTParams) {
+    let ours =
+        move |x: &Tensor, w: &Tensor, b: &Tensor| kernels::conv_transpose2d(x, w, Some(b), &p);
+    let theirs = move |x: &Tensor, w: &Tensor, b: &Tensor| {
+        let y = kernels::stock_conv_transpose2d(x, w, None, &p)?;
+        y.broadcast_add(&b.reshape((1, (), 1, 1))?)
+    };
+    let d = compare(
+        &[n, c, h, wd],
+        &[c, o, k, k],
+        o,
+        &ours,
+        &theirs,
+        (n * 13 + c * 5 + k) as u64,
+    );
+    println!("convT n{n} c{c} {h}x{wd} -> o{o} k{k} {p:?}: {d:.2e}");
+}
+
+fn tp(stride: usize, padding: usize, output_padding: usize, dilation: usize) -> ConvTParams {
+    ConvTParams {
+        stride,
+        padding: (padding, padding),
+        output_padding: (output_padding, output_padding),
+        dilation,
+    }
+}
+
+#[test]
+fn conv_transpose2d_matches_candle_forward_and_gradients() {
+    for n in [1, 8] {
+        // MCFG-Net decoder: 4x4/s2 p1, 9x9/s1 p4.
+        convt_case(n, (6, 7, 9), (5, 4), tp(2, 1, 0, 1));
+        convt_case(n, (5, 13, 11), (3, 9), tp(1, 4, 0, 1));
+    }
+    // GR-ConvNet3: 4x4/s2 p1 op1, 4x4/s2 p2 op1.
+    convt_case(2, (8, 6, 7), (4, 4), tp(2, 1, 1, 1));
+    convt_case(2, (4, 11, 10), (3, 4), tp(2, 2, 1, 1));
+    // GG-CNN: 3x3/s2 p1 op1, 5x5/s2 p2 op1, 9x9/s3 p3 op1.
+    convt_case(1, (5, 5, 6), (4, 3), tp(2, 1, 1, 1));
+    convt_case(1, (4, 9, 8), (5, 5), tp(2, 2, 1, 1));
+    convt_case(1, (3, 8, 9), (2, 9), tp(3, 3, 1, 1));
+    // Stride 1 with dilation and with padding beyond the kernel's reach.
+    convt_case(1, (3, 8, 7), (4, 3), tp(1, 1, 0, 2));
+    convt_case(1, (3, 10, 9), (4, 3), tp(1, 2, 0, 1));
+}
+
+#[test]
+fn gelu_matches_candle_forward_and_backward() {
+    let x = Var::from_tensor(&(rand(&[3, 5, 37, 41], 11) * 6.0).unwrap()).unwrap();
+    let ours = kernels::gelu(x.as_tensor()).unwrap();
+    let theirs = x.as_tensor().gelu().unwrap();
+    assert!(
+        rel_diff(&ours, &theirs) < 1e-6,
+        "{}",
+        rel_diff(&ours, &theirs)
+    );
+    let r = rand(ours.dims(), 12);
+    let g1 = (&ours * &r).unwrap().sum_all().unwrap().backward().unwrap();
+    let g2 = (&theirs * &r)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let d = rel_diff(g1.get(&x).unwrap(), g2.get(&x).unwrap());
+    assert!(d < 1e-5, "gelu grad {d}");
+}
+
+/// Eval-mode BatchNorm with non-trivial statistics, from a tensor map.
+fn bn(c: usize, seed: u64) -> candle_nn::BatchNorm {
+    let mean = rand(&[c], seed);
+    let var = (rand(&[c], seed + 1).abs().unwrap() + 0.5).unwrap();
+    let gamma = (rand(&[c], seed + 2) + 1.5).unwrap();
+    let beta = rand(&[c], seed + 3);
+    candle_nn::BatchNorm::new(c, mean, var, gamma, beta, 1e-5).unwrap()
+}
+
+#[test]
+fn fused_conv_bn_act_residual_matches_unfused() {
+    use candle_core::ModuleT;
+    let gelu = |t: &Tensor| t.gelu();
+    let relu = |t: &Tensor| t.relu();
+    for (n, act) in [(1, Act::Gelu), (3, Act::Relu), (2, Act::None)] {
+        let f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor> = match act {
+            Act::Gelu => &gelu,
+            Act::Relu => &relu,
+            Act::None => &|t: &Tensor| Ok(t.clone()),
+        };
+        // conv 3x3 + BN + act + residual
+        let x = rand(&[n, 6, 11, 13], 40);
+        let w = rand(&[6, 6, 3, 3], 41);
+        let b = rand(&[6], 42);
+        let norm = bn(6, 43);
+        let p = cp(1, (1, 1), 1);
+        let prep = Prepared::conv(&w, Some(&b), p, Some(&Affine::from_bn(&norm).unwrap()))
+            .unwrap()
+            .unwrap();
+        let ours = prep.forward(&x, act, Some(&x)).unwrap();
+        let y = kernels::stock_conv2d(&x, &w, Some(&b), &p, 1).unwrap();
+        let theirs = (f(&norm.forward_t(&y, false).unwrap()).unwrap() + &x).unwrap();
+        let d = rel_diff(&ours, &theirs);
+        assert!(d < 1e-5, "fused conv {act:?}: {d}");
+        // strided transposed conv + BN + act
+        let w = rand(&[6, 5, 4, 4], 44);
+        let b = rand(&[5], 45);
+        let norm = bn(5, 46);
+        let q = tp(2, 1, 0, 1);
+        let prep = Prepared::conv_t(&w, Some(&b), q, Some(&Affine::from_bn(&norm).unwrap()))
+            .unwrap()
+            .unwrap();
+        let ours = prep.forward(&x, act, None).unwrap();
+        let y = kernels::stock_conv_transpose2d(&x, &w, Some(&b), &q).unwrap();
+        let theirs = f(&norm.forward_t(&y, false).unwrap()).unwrap();
+        let d = rel_diff(&ours, &theirs);
+        assert!(d < 1e-5, "fused convT {act:?}: {d}");
+    }
+}
