@@ -11,6 +11,7 @@ pub mod error;
 pub mod eval;
 pub mod geometry;
 pub mod image_io;
+pub mod kernels;
 pub mod load;
 pub mod map;
 pub mod model;
