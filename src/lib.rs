@@ -20,5 +20,6 @@ pub mod proto;
 pub mod server;
 pub mod service;
 pub mod shared;
+pub mod train;
 
 pub use error::{Error, Result};

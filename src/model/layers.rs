@@ -396,18 +396,61 @@ impl Module for Linear {
 }
 
 /// Dropout that is the identity outside training (PyTorch `nn.Dropout`).
+///
+/// Masks come from a per-thread seeded source once [`set_dropout_seed`] has been
+/// called on the thread (training does, so a run is reproducible from its seed and
+/// a checkpoint can store [`dropout_state`]); otherwise from candle's unseeded RNG.
 #[derive(Clone, Copy, Debug)]
 pub struct Dropout {
     pub p: f32,
 }
 
+thread_local! {
+    static DROPOUT_STATE: std::cell::Cell<Option<u64>> = const { std::cell::Cell::new(None) };
+}
+
+/// Seed (or, with `None`, unseed) this thread's dropout masks.
+pub fn set_dropout_seed(state: Option<u64>) {
+    DROPOUT_STATE.with(|s| s.set(state));
+}
+
+/// The state of this thread's seeded dropout source, to save in a checkpoint.
+pub fn dropout_state() -> Option<u64> {
+    DROPOUT_STATE.with(|s| s.get())
+}
+
+/// SplitMix64 step (the same generator as `crate::train::rng`).
+fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 impl ModuleT for Dropout {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        if train && self.p > 0.0 {
-            candle_nn::ops::dropout(x, self.p)
-        } else {
-            Ok(x.clone())
+        if !(train && self.p > 0.0) {
+            return Ok(x.clone());
         }
+        let Some(mut state) = dropout_state() else {
+            return candle_nn::ops::dropout(x, self.p);
+        };
+        let scale = 1.0 / (1.0 - self.p);
+        // Keep an element when its 24-bit uniform draw is >= p (probability 1 - p).
+        let threshold = (self.p as f64 * (1u64 << 24) as f64) as u64;
+        let mask: Vec<f32> = (0..x.elem_count())
+            .map(|_| {
+                if splitmix64(&mut state) >> 40 >= threshold {
+                    scale
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        set_dropout_seed(Some(state));
+        let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+        x * mask
     }
 }
 
@@ -514,6 +557,43 @@ mod tests {
         let theirs = x.upsample_bilinear2d(10, 14, false).unwrap();
         let d = crate::model::max_abs_diff(&ours, &theirs).unwrap();
         assert!(d < 1e-4, "max diff {d}");
+    }
+
+    #[test]
+    fn seeded_dropout_is_reproducible_and_scaled() {
+        let x = Tensor::ones((4, 1000), DType::F32, &Device::Cpu).unwrap();
+        let d = Dropout { p: 0.25 };
+        set_dropout_seed(Some(9));
+        let a: Vec<f32> = d
+            .forward_t(&x, true)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let after = dropout_state();
+        set_dropout_seed(Some(9));
+        let b: Vec<f32> = d
+            .forward_t(&x, true)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(a, b);
+        assert_eq!(dropout_state(), after);
+        let dropped = a.iter().filter(|&&v| v == 0.0).count() as f32 / a.len() as f32;
+        assert!((dropped - 0.25).abs() < 0.03, "dropped fraction {dropped}");
+        assert!(a.iter().all(|&v| v == 0.0 || (v - 1.0 / 0.75).abs() < 1e-6));
+        let eval: Vec<f32> = d
+            .forward_t(&x, false)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert!(eval.iter().all(|&v| v == 1.0));
+        set_dropout_seed(None);
     }
 
     #[test]

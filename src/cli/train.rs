@@ -1,0 +1,120 @@
+//! `graspd train`: train any network of the crate with the paper's recipe.
+//!
+//! ```text
+//! graspd train --model mcfg-net --dataset cornell:DIR --dataset jacquard:DIR \
+//!     --split image:5/0 --out runs/mcfg
+//! graspd train --resume runs/mcfg        # continue the same run
+//! ```
+
+use std::path::PathBuf;
+
+use candle_core::Device;
+use clap::Args;
+
+use super::ModelArgs;
+use crate::error::{Error, Result};
+use crate::train::{self, Schedule, Split, TrainConfig};
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// A dataset as KIND:DIR, KIND one of cornell, jacquard (repeat for several;
+    /// synthetic scenes in Cornell format are cornell:DIR).
+    #[arg(long = "dataset", value_name = "KIND:DIR")]
+    pub datasets: Vec<String>,
+    /// Validation split: image:K/F (shuffled), object:K/F (contiguous), or all (none).
+    #[arg(long, default_value = "image:5/0")]
+    pub split: String,
+    /// Epochs (default: 100, or 50 when every dataset is Jacquard).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    #[arg(long, default_value_t = 16)]
+    pub batch_size: usize,
+    /// Base learning rate of Adam (warm-up from 0.2x over 5 epochs, then 0.95^(epoch-5)).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Seed of initialisation, shuffling, augmentation, dropout and the image split.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output directory (checkpoints, log.csv, loss.png, val_accuracy.png).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint.
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
+    /// At most this many optimizer steps per epoch (quick runs).
+    #[arg(long)]
+    pub max_steps: Option<usize>,
+    /// Use only the first N frames of each dataset (quick runs).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// No random rotation / zoom of Cornell frames.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// Dropout before the heads (default: the architecture's preset).
+    #[arg(long)]
+    pub dropout: Option<f32>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    let card = a.model.resolve()?;
+    let mut spec = card.spec();
+    if let Some(p) = a.dropout {
+        spec.dropout = p;
+    }
+    spec.validate()?;
+    let out = match (&a.out, &a.resume) {
+        (Some(o), Some(r)) if o != r => {
+            return Err(Error::invalid(
+                "--resume DIR continues in DIR; leave out --out or give the same directory",
+            ))
+        }
+        (Some(o), _) => o.clone(),
+        (None, Some(r)) => r.clone(),
+        (None, None) => return Err(Error::invalid("--out DIR is required")),
+    };
+    if a.datasets.is_empty() {
+        return Err(Error::invalid("give at least one --dataset KIND:DIR"));
+    }
+    let mut sources = Vec::new();
+    let mut all_jacquard = true;
+    for d in &a.datasets {
+        let (kind, dir) = d.split_once(':').ok_or_else(|| {
+            Error::invalid(format!(
+                "--dataset '{d}': expected KIND:DIR (cornell:DIR, jacquard:DIR)"
+            ))
+        })?;
+        all_jacquard &= kind.eq_ignore_ascii_case("jacquard");
+        sources.push(train::sources::open(kind, std::path::Path::new(dir))?);
+    }
+    let split: Split = a.split.parse()?;
+    let mut cfg = TrainConfig::paper(spec, out);
+    cfg.epochs = a.epochs.unwrap_or(if all_jacquard { 50 } else { 100 });
+    cfg.batch_size = a.batch_size;
+    cfg.schedule = Schedule::paper(a.lr);
+    cfg.seed = a.seed;
+    cfg.split = split;
+    cfg.augment = !a.no_augment;
+    cfg.max_steps = a.max_steps;
+    cfg.limit = a.limit;
+    cfg.resume = a.resume.is_some();
+    cfg.init_weights = a.model.weights.clone();
+    cfg.progress = !a.quiet;
+    let s = train::train(&cfg, &sources, &Device::Cpu)?;
+    let best = s
+        .best
+        .map(|(e, v)| format!(", best epoch {e} ({v:.4})"))
+        .unwrap_or_default();
+    eprintln!(
+        "trained {} epochs ({} steps, {:.2} s/step){best}; checkpoints in {}",
+        s.epochs_done,
+        s.steps,
+        s.seconds_per_step,
+        s.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,346 @@
+//! Frame + rectangles -> network input + targets, per dataset convention.
+//!
+//! Cornell (GR-ConvNet `CornellDataset`): rotate the whole frame and the
+//! rectangles by a multiple of 90° about the ground-truth centre (the mean of all
+//! corners, truncated), crop the network size around that centre (shifted to lie
+//! inside the frame), then zoom by `f` about the crop centre (cut the central `f`
+//! fraction and resize it back up, bilinear). Jacquard: the whole frame resized to
+//! the network size, no augmentation. The resulting frame then goes through the
+//! inference preprocessing ([`crate::preprocess::preprocess`]: hole inpainting,
+//! `clip(d - mean, -1, 1)`, `rgb/255 - mean`, channels [depth, R, G, B]), so the
+//! network trains on exactly what it will see when serving.
+//!
+//! Rotations are exact pixel permutations with symmetric ('reflect about the
+//! edge') borders, as skimage's `rotate(mode='symmetric')` at multiples of 90°
+//! up to its floating-point rounding. Rectangle coordinates are truncated after
+//! each transform as the reference's `astype(int)` does.
+
+use super::geom::{self, Corners};
+use super::targets::{draw_targets, Targets};
+use crate::error::{Error, Result};
+use crate::image_io::{Frame, RgbImage};
+use crate::map::Map2;
+use crate::model::ModelSpec;
+use crate::preprocess::{preprocess, InputGeometry};
+
+/// How a dataset's frames become network inputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pipeline {
+    /// Crop around the grasps (with rotation/zoom augmentation when training).
+    Cornell,
+    /// Resize the whole frame.
+    Jacquard,
+}
+
+/// One augmentation draw.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aug {
+    /// Counter-clockwise quarter turns (as seen in the image), 0..4.
+    pub quarter_turns: u8,
+    /// Zoom factor in (0, 1]; 1 is none.
+    pub zoom: f32,
+}
+
+impl Aug {
+    pub const NONE: Aug = Aug {
+        quarter_turns: 0,
+        zoom: 1.0,
+    };
+}
+
+/// A network-ready sample.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    /// `channels * size * size`, planar.
+    pub input: Vec<f32>,
+    pub targets: Targets,
+    /// Ground-truth rectangles in network pixels (full length, for the metric).
+    pub rects: Vec<Corners>,
+}
+
+pub fn prepare(
+    frame: &Frame,
+    rects: &[Corners],
+    pipeline: Pipeline,
+    spec: &ModelSpec,
+    aug: Aug,
+) -> Result<Prepared> {
+    let size = spec.input_size;
+    let rects: Vec<Corners> = rects
+        .iter()
+        .filter(|r| r.iter().flatten().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    let (view, geometry, rects) = match pipeline {
+        Pipeline::Cornell => {
+            let (view, rects) = cornell_view(frame, &rects, size, aug)?;
+            (view, InputGeometry::CenterCrop, rects)
+        }
+        Pipeline::Jacquard => {
+            let (w, h) = frame.size();
+            let (sx, sy) = (size as f32 / w as f32, size as f32 / h as f32);
+            let rects = rects
+                .iter()
+                .map(|r| geom::map(r, |x, y| (x * sx, y * sy)))
+                .collect();
+            (frame.clone(), InputGeometry::Resize, rects)
+        }
+    };
+    let pre = preprocess(&view, spec.modality, size, &geometry)?;
+    Ok(Prepared {
+        input: pre.data,
+        targets: draw_targets(&rects, size, spec.width_scale),
+        rects,
+    })
+}
+
+/// The Cornell reference view: rotated, cropped and zoomed frame of `size` x
+/// `size` (raw units: metres, u8 colour) and the rectangles in its pixels.
+pub fn cornell_view(
+    frame: &Frame,
+    rects: &[Corners],
+    size: usize,
+    aug: Aug,
+) -> Result<(Frame, Vec<Corners>)> {
+    let (w, h) = frame.size();
+    if w < size || h < size {
+        return Err(Error::invalid(format!(
+            "a Cornell-style frame must be at least the network size {size}x{size}, got {w}x{h}"
+        )));
+    }
+    if !(aug.zoom > 0.0 && aug.zoom <= 1.0) {
+        return Err(Error::invalid(format!("zoom {} not in (0, 1]", aug.zoom)));
+    }
+    // The reference centre: mean of every corner, truncated; the frame centre
+    // when there are no rectangles.
+    let pts: Vec<[f32; 2]> = rects.iter().flatten().copied().collect();
+    let (cx, cy) = if pts.is_empty() {
+        ((w / 2) as i64, (h / 2) as i64)
+    } else {
+        let n = pts.len() as f32;
+        let mx = pts.iter().map(|p| p[0]).sum::<f32>() / n;
+        let my = pts.iter().map(|p| p[1]).sum::<f32>() / n;
+        (mx.trunc() as i64, my.trunc() as i64)
+    };
+    let half = (size / 2) as i64;
+    let left = (cx - half).min((w - size) as i64).max(0) as usize;
+    let top = (cy - half).min((h - size) as i64).max(0) as usize;
+    let k = aug.quarter_turns % 4;
+
+    // Output pixel (xo, yo) reads input (xi, yi) = R(k*90°)(o - c) + c.
+    let src = |xo: i64, yo: i64| -> (usize, usize) {
+        let (dx, dy) = (xo - cx, yo - cy);
+        let (xi, yi) = match k {
+            0 => (xo, yo),
+            1 => (cx - dy, cy + dx),
+            2 => (cx - dx, cy - dy),
+            _ => (cx + dy, cy - dx),
+        };
+        (reflect(xi, w), reflect(yi, h))
+    };
+    // Rotating, then cropping, is reading the crop's pixels through `src`.
+    let crop_src = |x: usize, y: usize| src((left + x) as i64, (top + y) as i64);
+    let depth = frame.depth.as_ref().map(|d| {
+        let data = (0..size * size)
+            .map(|i| {
+                let (xi, yi) = crop_src(i % size, i / size);
+                d.data[yi * d.width + xi]
+            })
+            .collect();
+        zoom_depth(&Map2::new(size, size, data), aug.zoom)
+    });
+    let rgb = match &frame.rgb {
+        Some(c) => {
+            let mut data = Vec::with_capacity(size * size * 3);
+            for i in 0..size * size {
+                let (xi, yi) = crop_src(i % size, i / size);
+                data.extend_from_slice(&c.pixel(yi, xi));
+            }
+            Some(zoom_rgb(&RgbImage::new(size, size, data)?, aug.zoom)?)
+        }
+        None => None,
+    };
+    let view = Frame::new(rgb, depth)?;
+
+    // Reference rectangle rotation (points as (row, col)), offset and zoom.
+    let (cxf, cyf) = (cx as f32, cy as f32);
+    let (cos, sin) = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][k as usize];
+    let zc = (size / 2) as f32;
+    let out = rects
+        .iter()
+        .map(|r| {
+            geom::map(r, |x, y| {
+                let (dr, dc) = (y - cyf, x - cxf);
+                let row = (cos * dr - sin * dc + cyf).trunc() - top as f32;
+                let col = (sin * dr + cos * dc + cxf).trunc() - left as f32;
+                (
+                    ((col - zc) / aug.zoom + zc).trunc(),
+                    ((row - zc) / aug.zoom + zc).trunc(),
+                )
+            })
+        })
+        .collect();
+    Ok((view, out))
+}
+
+/// numpy 'symmetric' padding index: ... 1 0 | 0 1 ... n-1 | n-1 n-2 ...
+fn reflect(i: i64, n: usize) -> usize {
+    let n = n as i64;
+    let m = i.rem_euclid(2 * n);
+    (if m < n { m } else { 2 * n - 1 - m }) as usize
+}
+
+/// The reference `Image.zoom`: cut `int(n * (1 - f)) // 2` from each side and
+/// resize back (bilinear, half-pixel centres, edge-clamped, as skimage's
+/// order-1 resize with symmetric borders when enlarging).
+fn zoom_axes(h: usize, w: usize, f: f32) -> (usize, usize, usize, usize) {
+    let sr = ((h as f64 * (1.0 - f as f64)) as usize) / 2;
+    let sc = ((w as f64 * (1.0 - f as f64)) as usize) / 2;
+    (sr, h - 2 * sr, sc, w - 2 * sc)
+}
+
+/// (low index, high index, weight of high) of output `o` reading an inner
+/// window `[start, start + n)` stretched to `out` samples.
+fn tap(o: usize, start: usize, n: usize, out: usize) -> (usize, usize, f64) {
+    let s = ((o as f64 + 0.5) * n as f64 / out as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+    let i0 = s.floor() as usize;
+    let i1 = (i0 + 1).min(n - 1);
+    (start + i0, start + i1, s - i0 as f64)
+}
+
+fn zoom_depth(d: &Map2, f: f32) -> Map2 {
+    if f >= 1.0 {
+        return d.clone();
+    }
+    let (h, w) = (d.height, d.width);
+    let (sr, nr, sc, nc) = zoom_axes(h, w, f);
+    let mut out = vec![0f32; h * w];
+    for r in 0..h {
+        let (r0, r1, fr) = tap(r, sr, nr, h);
+        for c in 0..w {
+            let (c0, c1, fc) = tap(c, sc, nc, w);
+            let taps = [
+                (r0, c0, (1.0 - fr) * (1.0 - fc)),
+                (r0, c1, (1.0 - fr) * fc),
+                (r1, c0, fr * (1.0 - fc)),
+                (r1, c1, fr * fc),
+            ];
+            let mut acc = 0f64;
+            let mut hole = false;
+            for (rr, cc, wt) in taps {
+                let v = d.data[rr * w + cc];
+                if wt > 0.0 {
+                    // Blending a hole (0 / NaN) into real depth would invent
+                    // surfaces; keep it a hole for the inpainting.
+                    hole |= !(v.is_finite() && v > 0.0);
+                    acc += wt * v as f64;
+                }
+            }
+            out[r * w + c] = if hole { 0.0 } else { acc as f32 };
+        }
+    }
+    Map2::new(h, w, out)
+}
+
+fn zoom_rgb(img: &RgbImage, f: f32) -> Result<RgbImage> {
+    if f >= 1.0 {
+        return Ok(img.clone());
+    }
+    let (h, w) = (img.height, img.width);
+    let (sr, nr, sc, nc) = zoom_axes(h, w, f);
+    let mut out = vec![0u8; h * w * 3];
+    for r in 0..h {
+        let (r0, r1, fr) = tap(r, sr, nr, h);
+        for c in 0..w {
+            let (c0, c1, fc) = tap(c, sc, nc, w);
+            for ch in 0..3 {
+                let at = |rr: usize, cc: usize| img.data[(rr * w + cc) * 3 + ch] as f64;
+                let v = (1.0 - fr) * ((1.0 - fc) * at(r0, c0) + fc * at(r0, c1))
+                    + fr * ((1.0 - fc) * at(r1, c0) + fc * at(r1, c1));
+                // skimage returns floats; the reference casts back with astype(uint8).
+                out[(r * w + c) * 3 + ch] = v.clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    RgbImage::new(w, h, out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A depth frame of 1.0 m with one marked pixel (2.0 m) and one rectangle
+    /// whose corner sits on that pixel.
+    fn marked(w: usize, h: usize, mark: (usize, usize)) -> Frame {
+        let mut d = Map2::filled(h, w, 1.0);
+        d.set(mark.1, mark.0, 2.0);
+        let mut rgb = vec![10u8; w * h * 3];
+        rgb[(mark.1 * w + mark.0) * 3] = 200;
+        Frame::new(Some(RgbImage::new(w, h, rgb).unwrap()), Some(d)).unwrap()
+    }
+
+    #[test]
+    fn rotation_keeps_rectangles_on_the_marked_pixel() {
+        let (w, h, size) = (48, 40, 32);
+        let mark = (20usize, 14usize);
+        let frame = marked(w, h, mark);
+        // A rectangle with its first corner on the marked pixel.
+        let r: Corners = [[20.0, 14.0], [30.0, 14.0], [30.0, 20.0], [20.0, 20.0]];
+        for k in 0..4u8 {
+            let aug = Aug {
+                quarter_turns: k,
+                zoom: 1.0,
+            };
+            let (view, rects) = cornell_view(&frame, &[r], size, aug).unwrap();
+            let [x, y] = rects[0][0];
+            let d = view.depth.as_ref().unwrap();
+            assert_eq!(d.get(y as usize, x as usize), 2.0, "quarter turns {k}");
+            assert_eq!(
+                view.rgb.as_ref().unwrap().pixel(y as usize, x as usize)[0],
+                200
+            );
+            assert_eq!(d.data.iter().filter(|&&v| v == 2.0).count(), 1);
+            // The grasp angle turns with the image (counter-clockwise).
+            let want = (k as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::FRAC_PI_2)
+                .rem_euclid(std::f32::consts::PI)
+                - std::f32::consts::FRAC_PI_2;
+            let got = geom::angle(&rects[0]);
+            assert!(
+                (got - want).abs() < 1e-5 || (got - want).abs() > 3.14,
+                "k {k}: {got}"
+            );
+        }
+    }
+
+    #[test]
+    fn zoom_keeps_rectangles_on_the_marked_pixel() {
+        // A marked 3x3 block so the bilinear zoom keeps a full-strength centre.
+        let (w, h, size) = (32, 32, 32);
+        let mut d = Map2::filled(h, w, 1.0);
+        for y in 19..=21 {
+            for x in 21..=23 {
+                d.set(y, x, 2.0);
+            }
+        }
+        let frame = Frame::new(None, Some(d)).unwrap();
+        // Rectangle centred on the frame centre so the crop is the whole frame,
+        // first corner at the block centre (22, 20).
+        let r: Corners = [[22.0, 20.0], [10.0, 20.0], [10.0, 12.0], [22.0, 12.0]];
+        let aug = Aug {
+            quarter_turns: 0,
+            zoom: 0.5,
+        };
+        let (view, rects) = cornell_view(&frame, &[r], size, aug).unwrap();
+        let [x, y] = rects[0][0];
+        // (22 - 16) / 0.5 + 16 = 28, (20 - 16) / 0.5 + 16 = 24.
+        assert_eq!([x, y], [28.0, 24.0]);
+        let v = view.depth.as_ref().unwrap().get(y as usize, x as usize);
+        assert!(v > 1.9, "zoomed mark reads {v}");
+    }
+
+    #[test]
+    fn symmetric_reflection() {
+        let got: Vec<usize> = (-3..7).map(|i| reflect(i, 4)).collect();
+        assert_eq!(got, vec![2, 1, 0, 0, 1, 2, 3, 3, 2, 1]);
+    }
+}

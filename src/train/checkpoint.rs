@@ -1,0 +1,127 @@
+//! Per-epoch checkpoints in `--out DIR`:
+//!
+//! - `epoch_NNN.safetensors` + `.card.toml`: weights (BatchNorm running
+//!   statistics included) after epoch NNN (1-based), and their model card;
+//! - `last.safetensors`, `last.card.toml`, `last.optim.safetensors` (Adam
+//!   moments) and `last.state.json` (step, epoch, RNG states, history): what
+//!   `--resume` continues from;
+//! - `best.safetensors` + `.card.toml`: the best validation accuracy so far
+//!   (lowest training loss when there is no validation set).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use serde::{Deserialize, Serialize};
+
+use super::report::EpochRecord;
+use crate::error::{Error, Result};
+use crate::model::{card::card_path, weights::save_varmap, ModelCard, ModelSpec};
+
+/// What a resumed run needs besides weights and moments.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunState {
+    /// Epochs completed (the next epoch to run, 0-based).
+    pub epochs_done: usize,
+    pub step: u64,
+    pub rng: u64,
+    pub dropout_rng: u64,
+    pub best: Option<(usize, f64)>,
+    pub history: Vec<EpochRecord>,
+    /// The run's identity; resuming under a different one is refused.
+    pub fingerprint: String,
+}
+
+/// Provenance written into the model card's `[training]` table.
+#[derive(Clone, Debug, Serialize)]
+pub struct Provenance {
+    pub data: Vec<String>,
+    pub split: String,
+    pub epochs: usize,
+    pub steps: u64,
+    pub batch_size: usize,
+    pub base_lr: f64,
+    pub seed: u64,
+    pub augment: bool,
+    pub input_geometry: String,
+    pub val_accuracy: Option<f64>,
+    pub train_loss: Option<f64>,
+}
+
+pub fn epoch_path(out: &Path, epoch: usize) -> PathBuf {
+    out.join(format!("epoch_{epoch:03}.safetensors"))
+}
+
+/// Weights and card side by side (`<weights>.card.toml`).
+pub fn save_weights(
+    varmap: &VarMap,
+    spec: &ModelSpec,
+    prov: &Provenance,
+    path: &Path,
+) -> Result<()> {
+    save_varmap(varmap, path)?;
+    let mut card = ModelCard::from_spec(spec);
+    card.training_data = prov.data.join("; ");
+    card.source = format!(
+        "graspd train: {} epochs ({} steps), batch {}, lr {}, seed {}, split {}{}",
+        prov.epochs,
+        prov.steps,
+        prov.batch_size,
+        prov.base_lr,
+        prov.seed,
+        prov.split,
+        prov.val_accuracy
+            .map(|a| format!(", val accuracy {a:.4}"))
+            .unwrap_or_default()
+    );
+    // ModelCard ignores unknown keys when read, so the structured provenance
+    // travels in its own table after the card's flat keys.
+    let table = toml::to_string_pretty(prov)
+        .map_err(|e| Error::Config(format!("model card provenance: {e}")))?;
+    let text = format!("{}\n[training]\n{table}", card.to_toml());
+    let cp = card_path(path);
+    std::fs::write(&cp, text).map_err(|e| Error::io(&cp, e))
+}
+
+pub fn save_last(
+    out: &Path,
+    varmap: &VarMap,
+    spec: &ModelSpec,
+    prov: &Provenance,
+    moments: &HashMap<String, Tensor>,
+    state: &RunState,
+) -> Result<()> {
+    save_weights(varmap, spec, prov, &out.join("last.safetensors"))?;
+    let optim = out.join("last.optim.safetensors");
+    candle_core::safetensors::save(moments, &optim)?;
+    let json = serde_json::to_string_pretty(state)
+        .map_err(|e| Error::Config(format!("training state: {e}")))?;
+    // Written last and renamed into place: a state file always names complete files.
+    let tmp = out.join("last.state.json.tmp");
+    std::fs::write(&tmp, json).map_err(|e| Error::io(&tmp, e))?;
+    let dst = out.join("last.state.json");
+    std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))
+}
+
+pub struct Restored {
+    pub state: RunState,
+    pub moments: HashMap<String, Tensor>,
+}
+
+/// Load `out/last.*` into `varmap` (weights) and return state and moments.
+pub fn load_last(out: &Path, varmap: &mut VarMap, device: &Device) -> Result<Restored> {
+    let sp = out.join("last.state.json");
+    let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
+    let state: RunState =
+        serde_json::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", sp.display())))?;
+    let wp = out.join("last.safetensors");
+    if !wp.is_file() {
+        return Err(Error::invalid(format!("{} is missing", wp.display())));
+    }
+    varmap.load(&wp)?;
+    let op = out.join("last.optim.safetensors");
+    let moments = candle_core::safetensors::load(&op, device)
+        .map_err(|e| Error::decode(op.display().to_string(), e))?;
+    Ok(Restored { state, moments })
+}

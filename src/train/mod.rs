@@ -1,0 +1,126 @@
+//! `graspd train`: the paper's training recipe for every network of the crate.
+//!
+//! Adam (lr 1e-3, betas 0.9/0.999, eps 1e-8, no weight decay), a per-epoch
+//! LambdaLR (5 warm-up epochs from 0.2x, then 0.95^(e-5)), smooth-L1 (beta 1,
+//! mean) summed over the pos/cos/sin/width maps, batch 16; Cornell-style frames
+//! are augmented (90° rotations, zoom 0.5..1), Jacquard-style frames resized.
+//! Everything random comes from one seeded [`rng::Rng`] whose state, with the
+//! optimizer moments, is checkpointed each epoch: `--resume` continues the very
+//! same run.
+
+pub mod adam;
+pub mod augment;
+pub mod checkpoint;
+pub mod geom;
+pub mod init;
+pub mod plot;
+pub mod report;
+pub mod rng;
+pub mod schedule;
+pub mod sources;
+pub mod split;
+pub mod targets;
+mod trainer;
+
+use std::path::PathBuf;
+
+pub use augment::{Aug, Pipeline, Prepared};
+pub use geom::Corners;
+pub use schedule::Schedule;
+pub use split::Split;
+pub use trainer::{train, TrainSummary};
+
+use crate::error::Result;
+use crate::image_io::Frame;
+use crate::model::ModelSpec;
+
+/// One annotated frame as a dataset stores it (original pixels).
+#[derive(Clone, Debug)]
+pub struct RawSample {
+    pub id: String,
+    pub frame: Frame,
+    pub rects: Vec<Corners>,
+}
+
+/// A dataset the trainer can draw from (loaded lazily, from any thread).
+pub trait SampleSource: Send + Sync {
+    /// What to record in the model card, e.g. `cornell:/data/cornell (100 frames)`.
+    fn describe(&self) -> String;
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn pipeline(&self) -> Pipeline;
+    fn load(&self, index: usize) -> Result<RawSample>;
+}
+
+/// Samples held in memory (tests, generated scenes).
+pub struct MemorySource {
+    pub name: String,
+    pub pipeline: Pipeline,
+    pub samples: Vec<RawSample>,
+}
+
+impl SampleSource for MemorySource {
+    fn describe(&self) -> String {
+        format!("{} ({} frames)", self.name, self.samples.len())
+    }
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+    fn pipeline(&self) -> Pipeline {
+        self.pipeline
+    }
+    fn load(&self, index: usize) -> Result<RawSample> {
+        self.samples
+            .get(index)
+            .cloned()
+            .ok_or_else(|| crate::Error::invalid(format!("{}: no sample {index}", self.name)))
+    }
+}
+
+/// Everything a run is defined by.
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    pub spec: ModelSpec,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub schedule: Schedule,
+    pub seed: u64,
+    pub split: Split,
+    /// Random rotation and zoom of Cornell-style frames while training.
+    pub augment: bool,
+    /// Stop each epoch after this many optimizer steps (quick runs).
+    pub max_steps: Option<usize>,
+    /// Use only the first N frames of each dataset (quick runs).
+    pub limit: Option<usize>,
+    /// Checkpoints, log and plots go here.
+    pub out: PathBuf,
+    /// Continue from `out/last.*` instead of starting afresh.
+    pub resume: bool,
+    /// Start from these weights instead of the seeded initialisation.
+    pub init_weights: Option<PathBuf>,
+    /// Progress bar on stderr.
+    pub progress: bool,
+}
+
+impl TrainConfig {
+    /// The paper's recipe for `spec`, writing to `out`.
+    pub fn paper(spec: ModelSpec, out: PathBuf) -> TrainConfig {
+        TrainConfig {
+            spec,
+            epochs: 100,
+            batch_size: 16,
+            schedule: Schedule::paper(1e-3),
+            seed: 0,
+            split: Split::Image { folds: 5, fold: 0 },
+            augment: true,
+            max_steps: None,
+            limit: None,
+            out,
+            resume: false,
+            init_weights: None,
+            progress: false,
+        }
+    }
+}

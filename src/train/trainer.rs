@@ -1,0 +1,420 @@
+//! The training loop: plan an epoch (shuffle, augmentation draws) from the run's
+//! RNG, prepare batches on a worker thread while the previous step runs, step
+//! Adam, validate, checkpoint, log.
+
+use std::path::PathBuf;
+use std::sync::mpsc::sync_channel;
+use std::time::Instant;
+
+use candle_core::{DType, Device, Result as CResult, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+
+use super::adam::{Adam, AdamConfig};
+use super::augment::{prepare, Aug, Pipeline};
+use super::checkpoint::{self, Provenance, RunState};
+use super::geom::{self, Corners};
+use super::report::{self, EpochRecord, Progress};
+use super::rng::Rng;
+use super::{init, SampleSource, TrainConfig};
+use crate::error::{Error, Result};
+use crate::map::Map2;
+use crate::model::layers::{dropout_state, set_dropout_seed};
+use crate::model::{build, GraspNet};
+use crate::postprocess::{detect_grasps, post_process_maps, PixelGrasp, PostConfig};
+
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub out: PathBuf,
+    pub epochs_done: usize,
+    pub steps: u64,
+    /// (1-based epoch, validation accuracy or -training loss) of `best.*`.
+    pub best: Option<(usize, f64)>,
+    pub history: Vec<EpochRecord>,
+    /// Mean wall time of an optimizer step in the last epoch (batch preparation
+    /// overlaps it on the worker thread).
+    pub seconds_per_step: f64,
+}
+
+/// One planned sample: dataset, index, augmentation.
+#[derive(Clone, Copy, Debug)]
+struct Item {
+    source: usize,
+    index: usize,
+    aug: Aug,
+}
+
+struct Batch {
+    n: usize,
+    input: Vec<f32>,
+    maps: [Vec<f32>; 4],
+    rects: Vec<Vec<Corners>>,
+}
+
+/// Smooth-L1 (Huber, beta 1), mean over all elements, as `F.smooth_l1_loss`.
+pub fn smooth_l1(pred: &Tensor, target: &Tensor) -> CResult<Tensor> {
+    let a = (pred - target)?.abs()?;
+    let q = a.minimum(1f64)?;
+    ((q.sqr()? * 0.5)? + (a - &q)?)?.mean_all()
+}
+
+pub fn train(
+    cfg: &TrainConfig,
+    sources: &[Box<dyn SampleSource>],
+    device: &Device,
+) -> Result<TrainSummary> {
+    let spec = &cfg.spec;
+    spec.validate()?;
+    if cfg.batch_size == 0 || cfg.epochs == 0 {
+        return Err(Error::invalid("--epochs and --batch-size must be positive"));
+    }
+    if sources.is_empty() {
+        return Err(Error::invalid("no dataset given (--dataset KIND:DIR)"));
+    }
+    std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
+
+    let (mut train_items, mut val_items) = (Vec::new(), Vec::new());
+    for (s, src) in sources.iter().enumerate() {
+        let n = cfg.limit.map_or(src.len(), |l| l.min(src.len()));
+        let (t, v) = cfg.split.partition(n, cfg.seed);
+        train_items.extend(t.into_iter().map(|i| (s, i)));
+        val_items.extend(v.into_iter().map(|index| Item {
+            source: s,
+            index,
+            aug: Aug::NONE,
+        }));
+    }
+    if train_items.is_empty() {
+        return Err(Error::invalid("the training split is empty"));
+    }
+
+    let mut varmap = VarMap::new();
+    let net = build(spec, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
+    let mut rng = Rng::new(cfg.seed);
+    init::init_varmap(&varmap, &mut rng.fork())?;
+    if let Some(w) = &cfg.init_weights {
+        varmap.load(w)?;
+    }
+    let mut adam = Adam::new(
+        &varmap,
+        AdamConfig {
+            lr: cfg.schedule.base_lr,
+            ..AdamConfig::default()
+        },
+    )?;
+    let data: Vec<String> = sources.iter().map(|s| s.describe()).collect();
+    let fingerprint = format!(
+        "{} input {} batch {} base_lr {} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]",
+        spec.id(),
+        spec.input_size,
+        cfg.batch_size,
+        cfg.schedule.base_lr,
+        cfg.seed,
+        cfg.split,
+        cfg.augment,
+        cfg.limit,
+        cfg.max_steps,
+        data.join("; ")
+    );
+    let dropout_seed = rng.next_u64();
+    let mut state = RunState {
+        epochs_done: 0,
+        step: 0,
+        rng: rng.state(),
+        dropout_rng: dropout_seed,
+        best: None,
+        history: Vec::new(),
+        fingerprint: fingerprint.clone(),
+    };
+    if cfg.resume {
+        let r = checkpoint::load_last(&cfg.out, &mut varmap, device)?;
+        if r.state.fingerprint != fingerprint {
+            return Err(Error::invalid(format!(
+                "cannot resume {}: it was a different run\n  saved: {}\n  now:   {fingerprint}",
+                cfg.out.display(),
+                r.state.fingerprint
+            )));
+        }
+        adam.load_state(&r.moments, r.state.step)?;
+        state = r.state;
+        rng = Rng::from_state(state.rng);
+    }
+    let previous_dropout = dropout_state();
+    set_dropout_seed(Some(state.dropout_rng));
+    let result = run_epochs(
+        cfg,
+        sources,
+        device,
+        &*net,
+        &varmap,
+        &mut adam,
+        &mut rng,
+        &mut state,
+        &train_items,
+        &val_items,
+        data,
+    );
+    set_dropout_seed(previous_dropout);
+    let seconds_per_step = result?;
+    Ok(TrainSummary {
+        out: cfg.out.clone(),
+        epochs_done: state.epochs_done,
+        steps: state.step,
+        best: state.best,
+        history: state.history,
+        seconds_per_step,
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_epochs(
+    cfg: &TrainConfig,
+    sources: &[Box<dyn SampleSource>],
+    device: &Device,
+    net: &dyn GraspNet,
+    varmap: &VarMap,
+    adam: &mut Adam,
+    rng: &mut Rng,
+    state: &mut RunState,
+    train_items: &[(usize, usize)],
+    val_items: &[Item],
+    data: Vec<String>,
+) -> Result<f64> {
+    let spec = &cfg.spec;
+    let mut progress = Progress::new(cfg.progress);
+    let mut seconds_per_step = 0.0;
+    for epoch in state.epochs_done..cfg.epochs {
+        let started = Instant::now();
+        progress.start_epoch();
+        let lr = cfg.schedule.lr(epoch);
+        adam.set_lr(lr);
+        let mut order = train_items.to_vec();
+        rng.shuffle(&mut order);
+        let plan: Vec<Item> = order
+            .iter()
+            .map(|&(source, index)| {
+                // Always draw both numbers so the stream does not depend on the datasets.
+                let (q, z) = (rng.below(4) as u8, rng.uniform_in(0.5, 1.0) as f32);
+                let aug = if cfg.augment && sources[source].pipeline() == Pipeline::Cornell {
+                    Aug {
+                        quarter_turns: q,
+                        zoom: z,
+                    }
+                } else {
+                    Aug::NONE
+                };
+                Item { source, index, aug }
+            })
+            .collect();
+        let mut batches: Vec<&[Item]> = plan.chunks(cfg.batch_size).collect();
+        if let Some(m) = cfg.max_steps {
+            batches.truncate(m.max(1));
+        }
+        let steps = batches.len();
+        let mut sums = [0f64; 4];
+        let step_clock = Instant::now();
+        std::thread::scope(|scope| -> Result<()> {
+            let (tx, rx) = sync_channel::<Result<Batch>>(1);
+            let plan = &batches;
+            scope.spawn(move || {
+                for b in plan {
+                    if tx.send(assemble(sources, b, spec)).is_err() {
+                        break;
+                    }
+                }
+            });
+            for i in 0..steps {
+                let batch = rx
+                    .recv()
+                    .map_err(|_| Error::invalid("batch preparation thread stopped"))??;
+                let parts = train_step(
+                    net,
+                    adam,
+                    &batch,
+                    spec.in_channels(),
+                    spec.input_size,
+                    device,
+                )?;
+                for (s, p) in sums.iter_mut().zip(parts) {
+                    *s += p;
+                }
+                state.step = adam.step_count();
+                let total: f64 = sums.iter().sum::<f64>() / (i + 1) as f64;
+                progress.step(epoch + 1, cfg.epochs, i + 1, steps, total, lr);
+            }
+            Ok(())
+        })?;
+        seconds_per_step = step_clock.elapsed().as_secs_f64() / steps as f64;
+        let val_accuracy = if val_items.is_empty() {
+            None
+        } else {
+            Some(validate(net, sources, val_items, cfg, device)?)
+        };
+        let m = sums.map(|s| s / steps as f64);
+        let record = EpochRecord {
+            epoch: epoch + 1,
+            step: state.step,
+            lr,
+            loss_pos: m[0],
+            loss_cos: m[1],
+            loss_sin: m[2],
+            loss_width: m[3],
+            loss: m.iter().sum(),
+            val_accuracy,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        progress.end_epoch(&record);
+        let score = val_accuracy.unwrap_or(-record.loss);
+        let improved = state.best.is_none_or(|(_, b)| score > b);
+        if improved {
+            state.best = Some((epoch + 1, score));
+        }
+        state.history.push(record.clone());
+        state.epochs_done = epoch + 1;
+        state.rng = rng.state();
+        state.dropout_rng = dropout_state().unwrap_or(state.dropout_rng);
+        let prov = Provenance {
+            data: data.clone(),
+            split: cfg.split.to_string(),
+            epochs: epoch + 1,
+            steps: state.step,
+            batch_size: cfg.batch_size,
+            base_lr: cfg.schedule.base_lr,
+            seed: cfg.seed,
+            augment: cfg.augment,
+            input_geometry:
+                "cornell: crop of the input size around the grasps; jacquard: whole frame resized"
+                    .into(),
+            val_accuracy,
+            train_loss: Some(record.loss),
+        };
+        checkpoint::save_weights(
+            varmap,
+            spec,
+            &prov,
+            &checkpoint::epoch_path(&cfg.out, epoch + 1),
+        )?;
+        if improved {
+            checkpoint::save_weights(varmap, spec, &prov, &cfg.out.join("best.safetensors"))?;
+        }
+        checkpoint::save_last(&cfg.out, varmap, spec, &prov, &adam.state_tensors(), state)?;
+        report::write_csv(&cfg.out.join("log.csv"), &state.history)?;
+        report::write_plots(&cfg.out, &state.history)?;
+    }
+    Ok(seconds_per_step)
+}
+
+/// Forward, the four smooth-L1 terms, backward, Adam step; returns the terms.
+fn train_step(
+    net: &dyn GraspNet,
+    adam: &mut Adam,
+    b: &Batch,
+    channels: usize,
+    size: usize,
+    device: &Device,
+) -> Result<[f64; 4]> {
+    let x = Tensor::from_slice(&b.input, (b.n, channels, size, size), device)?;
+    let out = net.forward_t(&x, true)?;
+    let preds = [&out.pos, &out.cos, &out.sin, &out.width];
+    let mut terms = Vec::with_capacity(4);
+    for (p, t) in preds.iter().zip(&b.maps) {
+        let t = Tensor::from_slice(t, (b.n, 1, size, size), device)?;
+        terms.push(smooth_l1(p, &t)?);
+    }
+    let loss = (((&terms[0] + &terms[1])? + &terms[2])? + &terms[3])?;
+    let grads = loss.backward()?;
+    adam.step(&grads)?;
+    let mut vals = [0f64; 4];
+    for (v, t) in vals.iter_mut().zip(&terms) {
+        *v = t.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+    }
+    Ok(vals)
+}
+
+fn assemble(
+    sources: &[Box<dyn SampleSource>],
+    items: &[Item],
+    spec: &crate::model::ModelSpec,
+) -> Result<Batch> {
+    let plane = spec.input_size * spec.input_size;
+    let mut b = Batch {
+        n: items.len(),
+        input: Vec::with_capacity(items.len() * spec.in_channels() * plane),
+        maps: std::array::from_fn(|_| Vec::with_capacity(items.len() * plane)),
+        rects: Vec::with_capacity(items.len()),
+    };
+    for it in items {
+        let src = &sources[it.source];
+        let raw = src.load(it.index)?;
+        let p = prepare(&raw.frame, &raw.rects, src.pipeline(), spec, it.aug).map_err(|e| {
+            Error::invalid(format!(
+                "{} sample {} ({}): {e}",
+                src.describe(),
+                it.index,
+                raw.id
+            ))
+        })?;
+        b.input.extend_from_slice(&p.input);
+        let t = p.targets;
+        for (dst, m) in b.maps.iter_mut().zip([t.pos, t.cos, t.sin, t.width]) {
+            dst.extend_from_slice(&m);
+        }
+        b.rects.push(p.rects);
+    }
+    Ok(b)
+}
+
+/// Top-1 rectangle accuracy: the best grasp of each frame is correct when some
+/// ground-truth rectangle is within 30° of its angle and overlaps it with IoU > 0.25.
+fn validate(
+    net: &dyn GraspNet,
+    sources: &[Box<dyn SampleSource>],
+    items: &[Item],
+    cfg: &TrainConfig,
+    device: &Device,
+) -> Result<f64> {
+    let spec = &cfg.spec;
+    let s = spec.input_size;
+    let post = PostConfig {
+        top_k: 1,
+        width_scale: spec.width_scale,
+        ..PostConfig::default()
+    };
+    let mut correct = 0usize;
+    for chunk in items.chunks(cfg.batch_size) {
+        let b = assemble(sources, chunk, spec)?;
+        let x = Tensor::from_slice(&b.input, (b.n, spec.in_channels(), s, s), device)?;
+        let out = net.forward_t(&x, false)?;
+        for i in 0..b.n {
+            let f = out.frame(i)?;
+            let map = |t: &Tensor| -> Result<Map2> {
+                Ok(Map2::new(
+                    s,
+                    s,
+                    t.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?,
+                ))
+            };
+            let maps = post_process_maps(
+                &map(&f.pos)?,
+                &map(&f.cos)?,
+                &map(&f.sin)?,
+                &map(&f.width)?,
+                &post,
+            )?;
+            let grasps = detect_grasps(&maps, &post)?;
+            if grasps.first().is_some_and(|g| matches_any(g, &b.rects[i])) {
+                correct += 1;
+            }
+        }
+    }
+    Ok(correct as f64 / items.len() as f64)
+}
+
+fn matches_any(g: &PixelGrasp, gts: &[Corners]) -> bool {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    gts.iter().any(|r| {
+        let gt = geom::to_grasp(r);
+        let d = ((g.angle_rad as f64 - gt.angle_rad as f64 + FRAC_PI_2).rem_euclid(PI) - FRAC_PI_2)
+            .abs();
+        d <= PI / 6.0 && g.iou(&gt) > 0.25
+    })
+}

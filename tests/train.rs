@@ -1,0 +1,197 @@
+//! `graspd::train`: a few steps learn, checkpoints resume the very same run,
+//! seeds decide everything, every network trains, and `graspd train` runs end
+//! to end on a tiny Cornell-format directory.
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use graspd::image_io::{Frame, RgbImage};
+use graspd::map::Map2;
+use graspd::model::{Arch, McfgVariant, Modality, ModelSpec};
+use graspd::train::{
+    train, Corners, MemorySource, Pipeline, RawSample, SampleSource, Split, TrainConfig,
+};
+
+/// A table at 1 m with one box (0.9 m, red) at a seeded place, and a grasp
+/// across the box's short side.
+fn scene(w: usize, h: usize, k: usize) -> RawSample {
+    let bx = 8 + (k * 7) % (w - 24);
+    let by = 8 + (k * 5) % (h - 20);
+    let (bw, bh) = (12usize, 6usize);
+    let mut depth = Map2::filled(h, w, 1.0);
+    let mut rgb = vec![60u8; w * h * 3];
+    for y in by..by + bh {
+        for x in bx..bx + bw {
+            depth.set(y, x, 0.9);
+            rgb[(y * w + x) * 3] = 220;
+        }
+    }
+    let (cx, cy) = ((bx + bw / 2) as f32, (by + bh / 2) as f32);
+    // Opening across the box (along y, 12 px), jaws 4 px wide.
+    let r: Corners = [
+        [cx - 2.0, cy + 6.0],
+        [cx - 2.0, cy - 6.0],
+        [cx + 2.0, cy - 6.0],
+        [cx + 2.0, cy + 6.0],
+    ];
+    RawSample {
+        id: format!("scene{k}"),
+        frame: Frame::new(Some(RgbImage::new(w, h, rgb).unwrap()), Some(depth)).unwrap(),
+        rects: vec![r],
+    }
+}
+
+fn source(n: usize, w: usize, h: usize, pipeline: Pipeline) -> Vec<Box<dyn SampleSource>> {
+    vec![Box::new(MemorySource {
+        name: "synthetic".into(),
+        pipeline,
+        samples: (0..n).map(|k| scene(w, h, k)).collect(),
+    })]
+}
+
+fn small_spec(arch: Arch, size: usize) -> ModelSpec {
+    let mut spec = ModelSpec::preset(arch);
+    spec.input_size = size;
+    if arch == Arch::GrConvNet3 {
+        spec.channel_size = 4;
+    }
+    spec
+}
+
+fn config(spec: ModelSpec, out: &Path) -> TrainConfig {
+    let mut cfg = TrainConfig::paper(spec, out.to_path_buf());
+    cfg.epochs = 2;
+    cfg.batch_size = 4;
+    cfg.split = Split::Image { folds: 4, fold: 0 };
+    cfg
+}
+
+fn weights(path: &Path) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(path, &Device::Cpu).unwrap()
+}
+
+fn max_diff(a: &HashMap<String, Tensor>, b: &HashMap<String, Tensor>) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .map(|(k, t)| graspd::model::max_abs_diff(t, &b[k]).unwrap())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_few_steps_reduce_the_loss() {
+    let out = common::temp_dir("train", "loss");
+    let mut cfg = config(small_spec(Arch::Ggcnn2, 32), &out);
+    cfg.epochs = 8;
+    cfg.augment = false;
+    cfg.split = Split::All;
+    cfg.schedule.base_lr = 1e-2;
+    let s = train(&cfg, &source(8, 40, 40, Pipeline::Cornell), &Device::Cpu).unwrap();
+    let first = s.history.first().unwrap().loss;
+    let last = s.history.last().unwrap().loss;
+    println!("ggcnn2 @32, 8 frames, 16 steps: train loss epoch 1 {first:.5} -> epoch 8 {last:.5}");
+    assert!(last < 0.85 * first, "loss {first} -> {last}");
+    assert_eq!(s.steps, 16);
+    assert!(out.join("epoch_008.safetensors").is_file());
+}
+
+#[test]
+fn resume_continues_identically() {
+    // GR-ConvNet3 has BatchNorm and dropout: both RNG streams and the running
+    // statistics must come back from the checkpoint.
+    let spec = small_spec(Arch::GrConvNet3, 32);
+    let data = source(10, 48, 40, Pipeline::Cornell);
+    let straight = common::temp_dir("train", "straight");
+    let s2 = train(&config(spec.clone(), &straight), &data, &Device::Cpu).unwrap();
+    let split = common::temp_dir("train", "resumed");
+    let mut cfg = config(spec, &split);
+    cfg.epochs = 1;
+    train(&cfg, &data, &Device::Cpu).unwrap();
+    cfg.epochs = 2;
+    cfg.resume = true;
+    let r2 = train(&cfg, &data, &Device::Cpu).unwrap();
+    assert_eq!((s2.steps, r2.steps), (r2.steps, 4));
+    let d = max_diff(
+        &weights(&straight.join("last.safetensors")),
+        &weights(&split.join("last.safetensors")),
+    );
+    let m = max_diff(
+        &weights(&straight.join("last.optim.safetensors")),
+        &weights(&split.join("last.optim.safetensors")),
+    );
+    println!("2 epochs vs 1 + resume 1: weights max diff {d:e}, moments {m:e}");
+    assert!(d <= 1e-6 && m <= 1e-6, "weights {d}, moments {m}");
+    // The log of the resumed run is the straight run's (the JSON state stores
+    // the losses to ~1e-16 relative; wall times differ).
+    assert_eq!(s2.history.len(), r2.history.len());
+    for (a, b) in s2.history.iter().zip(&r2.history) {
+        assert_eq!(
+            (a.epoch, a.step, a.lr, a.val_accuracy),
+            (b.epoch, b.step, b.lr, b.val_accuracy)
+        );
+        assert!((a.loss - b.loss).abs() < 1e-12 && (a.loss_width - b.loss_width).abs() < 1e-12);
+    }
+    let log = std::fs::read_to_string(split.join("log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 3, "{log}");
+    // The running statistics moved and were saved.
+    let w = weights(&split.join("last.safetensors"));
+    let rm: Vec<f32> = w["bn1.running_mean"].to_vec1().unwrap();
+    assert!(rm.iter().any(|v| v.abs() > 1e-4), "{rm:?}");
+}
+
+#[test]
+fn the_seed_decides_everything() {
+    let spec = small_spec(Arch::GrConvNet3, 32);
+    let data = source(6, 40, 40, Pipeline::Cornell);
+    let run = |seed: u64, name: &str| {
+        let out = common::temp_dir("train", name);
+        let mut cfg = config(spec.clone(), &out);
+        cfg.epochs = 1;
+        cfg.seed = seed;
+        train(&cfg, &data, &Device::Cpu).unwrap();
+        weights(&out.join("last.safetensors"))
+    };
+    let (a, b, c) = (run(1, "seed1a"), run(1, "seed1b"), run(2, "seed2"));
+    assert_eq!(max_diff(&a, &b), 0.0);
+    assert!(max_diff(&a, &c) > 1e-3);
+}
+
+#[test]
+fn every_network_trains_a_step() {
+    let mut specs = Vec::new();
+    for v in McfgVariant::ALL {
+        let mut s = small_spec(Arch::McfgNet, 32);
+        s.variant = v;
+        specs.push(s);
+    }
+    specs.push(small_spec(Arch::GrConvNet3, 32));
+    specs.push(small_spec(Arch::Ggcnn, 36));
+    specs.push(small_spec(Arch::Ggcnn2, 32));
+    let mut depth_only = small_spec(Arch::McfgNet, 32);
+    depth_only.modality = Modality::Depth;
+    specs.push(depth_only);
+    for spec in specs {
+        let out = common::temp_dir("train", &spec.id().replace('/', "_"));
+        let mut cfg = config(spec.clone(), &out);
+        cfg.epochs = 1;
+        cfg.batch_size = 2;
+        cfg.max_steps = Some(1);
+        cfg.split = Split::Object { folds: 2, fold: 1 };
+        let s = train(&cfg, &source(4, 40, 40, Pipeline::Jacquard), &Device::Cpu).unwrap();
+        let r = &s.history[0];
+        assert!(r.loss.is_finite() && r.loss > 0.0, "{}: {r:?}", spec.id());
+        assert!(r.val_accuracy.is_some_and(|a| (0.0..=1.0).contains(&a)));
+        // The checkpoint loads as an inference network with its card.
+        let w = out.join("last.safetensors");
+        let card = graspd::model::ModelCard::for_weights(spec.arch, &w).unwrap();
+        assert_eq!(card.spec().id(), spec.id());
+        graspd::model::weights::load_network(&card.spec(), &w, &Device::Cpu).unwrap();
+        let text = std::fs::read_to_string(out.join("last.card.toml")).unwrap();
+        assert!(
+            text.contains("[training]") && text.contains("seed = 0"),
+            "{text}"
+        );
+    }
+}
