@@ -8,12 +8,11 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
+use graspd::data::{GraspRect, SplitKind};
 use graspd::image_io::{Frame, RgbImage};
 use graspd::map::Map2;
 use graspd::model::{Arch, McfgVariant, Modality, ModelSpec};
-use graspd::train::{
-    train, Corners, MemorySource, Pipeline, RawSample, SampleSource, Split, TrainConfig,
-};
+use graspd::train::{train, MemorySource, Pipeline, RawSample, SampleSource, TrainConfig};
 
 /// A table at 1 m with one box (0.9 m, red) at a seeded place, and a grasp
 /// across the box's short side.
@@ -31,12 +30,12 @@ fn scene(w: usize, h: usize, k: usize) -> RawSample {
     }
     let (cx, cy) = ((bx + bw / 2) as f32, (by + bh / 2) as f32);
     // Opening across the box (along y, 12 px), jaws 4 px wide.
-    let r: Corners = [
+    let r = GraspRect::new([
         [cx - 2.0, cy + 6.0],
         [cx - 2.0, cy - 6.0],
         [cx + 2.0, cy - 6.0],
         [cx + 2.0, cy + 6.0],
-    ];
+    ]);
     RawSample {
         id: format!("scene{k}"),
         frame: Frame::new(Some(RgbImage::new(w, h, rgb).unwrap()), Some(depth)).unwrap(),
@@ -65,7 +64,7 @@ fn config(spec: ModelSpec, out: &Path) -> TrainConfig {
     let mut cfg = TrainConfig::paper(spec, out.to_path_buf());
     cfg.epochs = 2;
     cfg.batch_size = 4;
-    cfg.split = Split::Image { folds: 4, fold: 0 };
+    cfg.split = "image:0/4".parse().unwrap();
     cfg
 }
 
@@ -86,7 +85,7 @@ fn a_few_steps_reduce_the_loss() {
     let mut cfg = config(small_spec(Arch::Ggcnn2, 32), &out);
     cfg.epochs = 8;
     cfg.augment = false;
-    cfg.split = Split::All;
+    cfg.split = SplitKind::All;
     cfg.schedule.base_lr = 1e-2;
     let s = train(&cfg, &source(8, 40, 40, Pipeline::Cornell), &Device::Cpu).unwrap();
     let first = s.history.first().unwrap().loss;
@@ -178,7 +177,7 @@ fn every_network_trains_a_step() {
         cfg.epochs = 1;
         cfg.batch_size = 2;
         cfg.max_steps = Some(1);
-        cfg.split = Split::Object { folds: 2, fold: 1 };
+        cfg.split = SplitKind::ObjectFold { fold: 1, folds: 2 };
         let s = train(&cfg, &source(4, 40, 40, Pipeline::Jacquard), &Device::Cpu).unwrap();
         let r = &s.history[0];
         assert!(r.loss.is_finite() && r.loss > 0.0, "{}: {r:?}", spec.id());
@@ -194,4 +193,105 @@ fn every_network_trains_a_step() {
             "{text}"
         );
     }
+}
+
+#[path = "support/tiny_dataset.rs"]
+mod tiny;
+
+#[test]
+fn cli_train_end_to_end() {
+    let root = common::temp_dir("train", "cli-data");
+    // Four Cornell-format frames of 64x48 with one rectangle around the box.
+    for k in 0..4 {
+        let cpos = "26 14\n38 14\n38 34\n26 34\n";
+        tiny::cornell_sample(&root.join("01"), &format!("01{k:02}"), 64, 48, cpos);
+    }
+    let out = common::temp_dir("train", "cli-out");
+    let graspd = env!("CARGO_BIN_EXE_graspd");
+    let dataset = format!("cornell:{}", root.display());
+    let args = |epochs: &str| {
+        let mut v = vec![
+            "train",
+            "--model",
+            "ggcnn",
+            "--input-size",
+            "36",
+            "--dataset",
+            &dataset,
+            "--epochs",
+            epochs,
+            "--batch-size",
+            "2",
+            "--split",
+            "image:0/2",
+            "--quiet",
+        ];
+        v.extend(["--seed", "3"]);
+        v.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let run = |extra: &[&str], epochs: &str| {
+        std::process::Command::new(graspd)
+            .args(args(epochs))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&["--out", out.to_str().unwrap()], "2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(lines.len(), 3, "{log}");
+    assert!(lines[0]
+        .starts_with("epoch,step,lr,loss_pos,loss_cos,loss_sin,loss_width,loss,val_accuracy"));
+    assert!(lines[1].starts_with("1,1,2.000000e-4,"), "{log}");
+    for f in [
+        "loss.png",
+        "val_accuracy.png",
+        "epoch_001.safetensors",
+        "epoch_002.card.toml",
+        "best.safetensors",
+        "best.card.toml",
+        "last.optim.safetensors",
+        "last.state.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let card = std::fs::read_to_string(out.join("last.card.toml")).unwrap();
+    assert!(
+        card.contains("architecture = \"ggcnn\"") && card.contains("input_size = 36"),
+        "{card}"
+    );
+    assert!(
+        card.contains("epochs = 2") && card.contains("seed = 3") && card.contains("cornell:"),
+        "{card}"
+    );
+    // Resume for a third epoch through the CLI.
+    let o = run(&["--resume", out.to_str().unwrap()], "3");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 4, "{log}");
+    assert!(log.lines().nth(2).unwrap().starts_with(
+        lines[2]
+            .split(',')
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(",")
+            .as_str()
+    ));
+    // Bad input is a clear error with exit code 2, not a panic.
+    let o = run(
+        &[
+            "--out",
+            out.to_str().unwrap(),
+            "--dataset",
+            "kinect:/nowhere",
+        ],
+        "1",
+    );
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -12,8 +12,9 @@ use candle_core::Device;
 use clap::Args;
 
 use super::ModelArgs;
+use crate::data::SplitKind;
 use crate::error::{Error, Result};
-use crate::train::{self, Schedule, Split, TrainConfig};
+use crate::train::{self, Schedule, TrainConfig};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
@@ -23,8 +24,10 @@ pub struct TrainArgs {
     /// synthetic scenes in Cornell format are cornell:DIR).
     #[arg(long = "dataset", value_name = "KIND:DIR")]
     pub datasets: Vec<String>,
-    /// Validation split: image:K/F (shuffled), object:K/F (contiguous), or all (none).
-    #[arg(long, default_value = "image:5/0")]
+    /// Validation split: image:F/K[@SEED] (shuffled; fold F of K held out),
+    /// object:F/K (contiguous; Jacquard objects kept whole), image:FRAC, object:FRAC
+    /// (train fraction), or all (train on everything, no validation).
+    #[arg(long, default_value = "image:0/5")]
     pub split: String,
     /// Epochs (default: 100, or 50 when every dataset is Jacquard).
     #[arg(long)]
@@ -83,15 +86,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let mut sources = Vec::new();
     let mut all_jacquard = true;
     for d in &a.datasets {
-        let (kind, dir) = d.split_once(':').ok_or_else(|| {
-            Error::invalid(format!(
-                "--dataset '{d}': expected KIND:DIR (cornell:DIR, jacquard:DIR)"
-            ))
-        })?;
-        all_jacquard &= kind.eq_ignore_ascii_case("jacquard");
-        sources.push(train::sources::open(kind, std::path::Path::new(dir))?);
+        let src = train::sources::open(d)?;
+        all_jacquard &= src.pipeline() == train::Pipeline::Jacquard;
+        sources.push(src);
     }
-    let split: Split = a.split.parse()?;
+    let split: SplitKind = a.split.parse()?;
     let mut cfg = TrainConfig::paper(spec, out);
     cfg.epochs = a.epochs.unwrap_or(if all_jacquard { 50 } else { 100 });
     cfg.batch_size = a.batch_size;

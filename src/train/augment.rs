@@ -15,8 +15,8 @@
 //! up to its floating-point rounding. Rectangle coordinates are truncated after
 //! each transform as the reference's `astype(int)` does.
 
-use super::geom::{self, Corners};
 use super::targets::{draw_targets, Targets};
+use crate::data::GraspRect;
 use crate::error::{Error, Result};
 use crate::image_io::{Frame, RgbImage};
 use crate::map::Map2;
@@ -55,20 +55,20 @@ pub struct Prepared {
     pub input: Vec<f32>,
     pub targets: Targets,
     /// Ground-truth rectangles in network pixels (full length, for the metric).
-    pub rects: Vec<Corners>,
+    pub rects: Vec<GraspRect>,
 }
 
 pub fn prepare(
     frame: &Frame,
-    rects: &[Corners],
+    rects: &[GraspRect],
     pipeline: Pipeline,
     spec: &ModelSpec,
     aug: Aug,
 ) -> Result<Prepared> {
     let size = spec.input_size;
-    let rects: Vec<Corners> = rects
+    let rects: Vec<GraspRect> = rects
         .iter()
-        .filter(|r| r.iter().flatten().all(|v| v.is_finite()))
+        .filter(|r| r.corners.iter().flatten().all(|v| v.is_finite()))
         .copied()
         .collect();
     let (view, geometry, rects) = match pipeline {
@@ -81,7 +81,7 @@ pub fn prepare(
             let (sx, sy) = (size as f32 / w as f32, size as f32 / h as f32);
             let rects = rects
                 .iter()
-                .map(|r| geom::map(r, |x, y| (x * sx, y * sy)))
+                .map(|r| map(r, |x, y| (x * sx, y * sy)))
                 .collect();
             (frame.clone(), InputGeometry::Resize, rects)
         }
@@ -98,10 +98,10 @@ pub fn prepare(
 /// `size` (raw units: metres, u8 colour) and the rectangles in its pixels.
 pub fn cornell_view(
     frame: &Frame,
-    rects: &[Corners],
+    rects: &[GraspRect],
     size: usize,
     aug: Aug,
-) -> Result<(Frame, Vec<Corners>)> {
+) -> Result<(Frame, Vec<GraspRect>)> {
     let (w, h) = frame.size();
     if w < size || h < size {
         return Err(Error::invalid(format!(
@@ -113,7 +113,7 @@ pub fn cornell_view(
     }
     // The reference centre: mean of every corner, truncated; the frame centre
     // when there are no rectangles.
-    let pts: Vec<[f32; 2]> = rects.iter().flatten().copied().collect();
+    let pts: Vec<[f32; 2]> = rects.iter().flat_map(|r| r.corners).collect();
     let (cx, cy) = if pts.is_empty() {
         ((w / 2) as i64, (h / 2) as i64)
     } else {
@@ -162,14 +162,16 @@ pub fn cornell_view(
     };
     let view = Frame::new(rgb, depth)?;
 
-    // Reference rectangle rotation (points as (row, col)), offset and zoom.
+    // Reference rectangle rotation (points as (row, col)), offset and zoom, with
+    // the exact cos/sin of quarter turns (so the truncation cannot drop a pixel
+    // that the image permutation keeps).
     let (cxf, cyf) = (cx as f32, cy as f32);
     let (cos, sin) = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][k as usize];
     let zc = (size / 2) as f32;
     let out = rects
         .iter()
         .map(|r| {
-            geom::map(r, |x, y| {
+            map(r, |x, y| {
                 let (dr, dc) = (y - cyf, x - cxf);
                 let row = (cos * dr - sin * dc + cyf).trunc() - top as f32;
                 let col = (sin * dr + cos * dc + cxf).trunc() - left as f32;
@@ -181,6 +183,14 @@ pub fn cornell_view(
         })
         .collect();
     Ok((view, out))
+}
+
+/// Map every corner through `f`.
+fn map(r: &GraspRect, f: impl Fn(f32, f32) -> (f32, f32)) -> GraspRect {
+    GraspRect::new(r.corners.map(|[x, y]| {
+        let (nx, ny) = f(x, y);
+        [nx, ny]
+    }))
 }
 
 /// numpy 'symmetric' padding index: ... 1 0 | 0 1 ... n-1 | n-1 n-2 ...
@@ -285,14 +295,14 @@ mod tests {
         let mark = (20usize, 14usize);
         let frame = marked(w, h, mark);
         // A rectangle with its first corner on the marked pixel.
-        let r: Corners = [[20.0, 14.0], [30.0, 14.0], [30.0, 20.0], [20.0, 20.0]];
+        let r = GraspRect::new([[20.0, 14.0], [30.0, 14.0], [30.0, 20.0], [20.0, 20.0]]);
         for k in 0..4u8 {
             let aug = Aug {
                 quarter_turns: k,
                 zoom: 1.0,
             };
             let (view, rects) = cornell_view(&frame, &[r], size, aug).unwrap();
-            let [x, y] = rects[0][0];
+            let [x, y] = rects[0].corners[0];
             let d = view.depth.as_ref().unwrap();
             assert_eq!(d.get(y as usize, x as usize), 2.0, "quarter turns {k}");
             assert_eq!(
@@ -304,7 +314,7 @@ mod tests {
             let want = (k as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::FRAC_PI_2)
                 .rem_euclid(std::f32::consts::PI)
                 - std::f32::consts::FRAC_PI_2;
-            let got = geom::angle(&rects[0]);
+            let got = rects[0].angle();
             assert!(
                 (got - want).abs() < 1e-5 || (got - want).abs() > 3.14,
                 "k {k}: {got}"
@@ -325,13 +335,13 @@ mod tests {
         let frame = Frame::new(None, Some(d)).unwrap();
         // Rectangle centred on the frame centre so the crop is the whole frame,
         // first corner at the block centre (22, 20).
-        let r: Corners = [[22.0, 20.0], [10.0, 20.0], [10.0, 12.0], [22.0, 12.0]];
+        let r = GraspRect::new([[22.0, 20.0], [10.0, 20.0], [10.0, 12.0], [22.0, 12.0]]);
         let aug = Aug {
             quarter_turns: 0,
             zoom: 0.5,
         };
         let (view, rects) = cornell_view(&frame, &[r], size, aug).unwrap();
-        let [x, y] = rects[0][0];
+        let [x, y] = rects[0].corners[0];
         // (22 - 16) / 0.5 + 16 = 28, (20 - 16) / 0.5 + 16 = 24.
         assert_eq!([x, y], [28.0, 24.0]);
         let v = view.depth.as_ref().unwrap().get(y as usize, x as usize);

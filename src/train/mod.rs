@@ -11,25 +11,22 @@
 pub mod adam;
 pub mod augment;
 pub mod checkpoint;
-pub mod geom;
 pub mod init;
 pub mod plot;
 pub mod report;
 pub mod rng;
 pub mod schedule;
 pub mod sources;
-pub mod split;
 pub mod targets;
 mod trainer;
 
 use std::path::PathBuf;
 
 pub use augment::{Aug, Pipeline, Prepared};
-pub use geom::Corners;
 pub use schedule::Schedule;
-pub use split::Split;
 pub use trainer::{train, TrainSummary};
 
+use crate::data::{split::split, Dataset, DatasetFormat, GraspRect, SampleRef, SplitKind};
 use crate::error::Result;
 use crate::image_io::Frame;
 use crate::model::ModelSpec;
@@ -39,7 +36,7 @@ use crate::model::ModelSpec;
 pub struct RawSample {
     pub id: String,
     pub frame: Frame,
-    pub rects: Vec<Corners>,
+    pub rects: Vec<GraspRect>,
 }
 
 /// A dataset the trainer can draw from (loaded lazily, from any thread).
@@ -52,6 +49,37 @@ pub trait SampleSource: Send + Sync {
     }
     fn pipeline(&self) -> Pipeline;
     fn load(&self, index: usize) -> Result<RawSample>;
+    /// (train, validation) indices among the first `n` samples; [`SplitKind::All`]
+    /// trains on everything and validates on nothing. The default treats every
+    /// sample as its own object.
+    fn split(&self, kind: &SplitKind, n: usize) -> Result<(Vec<usize>, Vec<usize>)> {
+        let refs = (0..n)
+            .map(|i| SampleRef {
+                id: i.to_string(),
+                object: i.to_string(),
+                rgb: Default::default(),
+                depth: Default::default(),
+                grasps: Default::default(),
+                neg_grasps: None,
+                mask: None,
+            })
+            .collect();
+        split_dataset(
+            &Dataset {
+                format: DatasetFormat::Cornell,
+                samples: refs,
+            },
+            kind,
+        )
+    }
+}
+
+/// [`crate::data::split`], except that `all` holds nothing out.
+pub fn split_dataset(ds: &Dataset, kind: &SplitKind) -> Result<(Vec<usize>, Vec<usize>)> {
+    match kind {
+        SplitKind::All => Ok(((0..ds.len()).collect(), Vec::new())),
+        k => split(ds, k),
+    }
 }
 
 /// Samples held in memory (tests, generated scenes).
@@ -87,7 +115,7 @@ pub struct TrainConfig {
     pub batch_size: usize,
     pub schedule: Schedule,
     pub seed: u64,
-    pub split: Split,
+    pub split: SplitKind,
     /// Random rotation and zoom of Cornell-style frames while training.
     pub augment: bool,
     /// Stop each epoch after this many optimizer steps (quick runs).
@@ -113,7 +141,11 @@ impl TrainConfig {
             batch_size: 16,
             schedule: Schedule::paper(1e-3),
             seed: 0,
-            split: Split::Image { folds: 5, fold: 0 },
+            split: SplitKind::ImageFold {
+                fold: 0,
+                folds: 5,
+                seed: crate::data::split::DEFAULT_SEED,
+            },
             augment: true,
             max_steps: None,
             limit: None,

@@ -5,7 +5,7 @@
 //! `cos 2θ`, `sin 2θ` of the angle map (so 1 and 0 where no grasp is) and the
 //! width clipped to `[0, width_scale]` over `width_scale`.
 
-use super::geom::{self, Corners};
+use crate::data::GraspRect;
 
 /// Length factor of the drawn (compact) rectangles.
 pub const COMPACT_FACTOR: f32 = 1.0 / 3.0;
@@ -20,17 +20,17 @@ pub struct Targets {
     pub width: Vec<f32>,
 }
 
-pub fn draw_targets(rects: &[Corners], size: usize, width_scale: f32) -> Targets {
+pub fn draw_targets(rects: &[GraspRect], size: usize, width_scale: f32) -> Targets {
     let n = size * size;
     let mut pos = vec![0f32; n];
     let mut ang = vec![0f32; n];
     let mut len = vec![0f32; n];
     for r in rects {
-        let (a, l) = (geom::angle(r), geom::length(r));
+        let (a, l) = (r.angle(), r.length());
         if !(a.is_finite() && l.is_finite()) {
             continue;
         }
-        for (row, col) in geom::polygon_pixels(&geom::compact(r, COMPACT_FACTOR), (size, size)) {
+        for (row, col) in r.compact(COMPACT_FACTOR).polygon_pixels((size, size)) {
             let i = row * size + col;
             pos[i] = 1.0;
             ang[i] = a;
@@ -56,13 +56,14 @@ mod tests {
     #[test]
     fn one_rectangle_at_a_third_of_its_length() {
         // Horizontal opening of 30 px centred at (x 16, y 10), jaw 6: the drawn
-        // rectangle spans x 11..21 (length 10) and y 7..13.
-        let r: Corners = [[1.0, 7.0], [31.0, 7.0], [31.0, 13.0], [1.0, 13.0]];
+        // rectangle spans x 11..21 (length 10) and y 7..13, boundary pixels
+        // included as skimage's `polygon` does.
+        let r = GraspRect::new([[1.0, 7.0], [31.0, 7.0], [31.0, 13.0], [1.0, 13.0]]);
         let t = draw_targets(&[r], 32, 150.0);
         let at = |m: &Vec<f32>, row: usize, col: usize| m[row * 32 + col];
         for row in 0..32 {
             for col in 0..32 {
-                let inside = (7..=12).contains(&row) && (11..=20).contains(&col);
+                let inside = (7..=13).contains(&row) && (11..=21).contains(&col);
                 assert_eq!(at(&t.pos, row, col), inside as u8 as f32, "({row},{col})");
             }
         }
@@ -80,8 +81,8 @@ mod tests {
     fn later_rectangles_overwrite_and_width_clips() {
         // A vertical 200 px opening (angle -pi/2 -> cos 2θ = -1) drawn after a
         // horizontal one through the same centre wins where they overlap.
-        let h: Corners = [[1.0, 14.0], [31.0, 14.0], [31.0, 18.0], [1.0, 18.0]];
-        let v: Corners = [[14.0, 116.0], [14.0, -84.0], [18.0, -84.0], [18.0, 116.0]];
+        let h = GraspRect::new([[1.0, 14.0], [31.0, 14.0], [31.0, 18.0], [1.0, 18.0]]);
+        let v = GraspRect::new([[14.0, 116.0], [14.0, -84.0], [18.0, -84.0], [18.0, 116.0]]);
         let t = draw_targets(&[h, v], 32, 150.0);
         let i = 16 * 32 + 16;
         assert_eq!(t.pos[i], 1.0);

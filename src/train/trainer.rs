@@ -12,10 +12,10 @@ use candle_nn::{VarBuilder, VarMap};
 use super::adam::{Adam, AdamConfig};
 use super::augment::{prepare, Aug, Pipeline};
 use super::checkpoint::{self, Provenance, RunState};
-use super::geom::{self, Corners};
 use super::report::{self, EpochRecord, Progress};
 use super::rng::Rng;
 use super::{init, SampleSource, TrainConfig};
+use crate::data::GraspRect;
 use crate::error::{Error, Result};
 use crate::map::Map2;
 use crate::model::layers::{dropout_state, set_dropout_seed};
@@ -47,7 +47,7 @@ struct Batch {
     n: usize,
     input: Vec<f32>,
     maps: [Vec<f32>; 4],
-    rects: Vec<Vec<Corners>>,
+    rects: Vec<Vec<GraspRect>>,
 }
 
 /// Smooth-L1 (Huber, beta 1), mean over all elements, as `F.smooth_l1_loss`.
@@ -75,7 +75,7 @@ pub fn train(
     let (mut train_items, mut val_items) = (Vec::new(), Vec::new());
     for (s, src) in sources.iter().enumerate() {
         let n = cfg.limit.map_or(src.len(), |l| l.min(src.len()));
-        let (t, v) = cfg.split.partition(n, cfg.seed);
+        let (t, v) = src.split(&cfg.split, n)?;
         train_items.extend(t.into_iter().map(|i| (s, i)));
         val_items.extend(v.into_iter().map(|index| Item {
             source: s,
@@ -409,10 +409,18 @@ fn validate(
     Ok(correct as f64 / items.len() as f64)
 }
 
-fn matches_any(g: &PixelGrasp, gts: &[Corners]) -> bool {
+fn matches_any(g: &PixelGrasp, gts: &[GraspRect]) -> bool {
     use std::f64::consts::{FRAC_PI_2, PI};
     gts.iter().any(|r| {
-        let gt = geom::to_grasp(r);
+        let [x, y] = r.center();
+        let gt = PixelGrasp {
+            center_x: x,
+            center_y: y,
+            angle_rad: r.angle(),
+            opening_px: r.length(),
+            jaw_px: r.width(),
+            quality: 1.0,
+        };
         let d = ((g.angle_rad as f64 - gt.angle_rad as f64 + FRAC_PI_2).rem_euclid(PI) - FRAC_PI_2)
             .abs();
         d <= PI / 6.0 && g.iou(&gt) > 0.25
