@@ -10,6 +10,7 @@ pub mod data;
 pub mod error;
 pub mod geometry;
 pub mod image_io;
+pub mod kernels;
 pub mod load;
 pub mod map;
 pub mod model;
