@@ -20,5 +20,6 @@ pub mod proto;
 pub mod server;
 pub mod service;
 pub mod shared;
+pub mod synth;
 
 pub use error::{Error, Result};

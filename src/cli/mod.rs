@@ -8,6 +8,7 @@ mod load;
 mod model_args;
 mod model_info;
 mod serve;
+mod synth;
 
 use std::process::ExitCode;
 
@@ -38,6 +39,8 @@ enum Command {
     Load(load::LoadArgs),
     /// Serve detection over gRPC and HTTP until SIGINT/SIGTERM.
     Serve(serve::ServeArgs),
+    /// Write synthetic Cornell-format RGB-D tabletop scenes with ground-truth grasps.
+    Synth(synth::SynthArgs),
 }
 
 /// Output format of the reporting commands.
@@ -57,6 +60,7 @@ pub fn main() -> ExitCode {
         Command::ModelInfo(a) => model_info::run(a),
         Command::Load(a) => load::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Synth(a) => synth::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
