@@ -24,5 +24,6 @@ pub mod server;
 pub mod service;
 pub mod shared;
 pub mod train;
+pub mod synth;
 
 pub use error::{Error, Result};

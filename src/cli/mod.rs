@@ -10,6 +10,7 @@ mod model_args;
 mod model_info;
 mod serve;
 mod train;
+mod synth;
 
 use std::process::ExitCode;
 
@@ -44,6 +45,8 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Train a network with the paper's recipe (checkpoints, log, plots).
     Train(train::TrainArgs),
+    /// Write synthetic Cornell-format RGB-D tabletop scenes with ground-truth grasps.
+    Synth(synth::SynthArgs),
 }
 
 /// Output format of the reporting commands.
@@ -65,6 +68,7 @@ pub fn main() -> ExitCode {
         Command::Load(a) => load::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
+        Command::Synth(a) => synth::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
