@@ -439,3 +439,55 @@ fn cli_rejects_bad_arguments_with_exit_code_2() {
         assert!(err.starts_with("error: invalid input"), "{args:?}: {err}");
     }
 }
+
+/// Angle difference modulo pi (a grasp and its flip are the same grasp).
+fn angle_gap(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::PI);
+    d.min(std::f64::consts::PI - d)
+}
+
+#[test]
+fn synth_output_loads_through_the_cornell_dataset_reader() {
+    use graspd::data::{Dataset, DatasetSpec};
+    let fixture: DatasetSpec = format!("cornell:{}", fixture_dir().display())
+        .parse()
+        .unwrap();
+    assert_eq!(Dataset::open(&fixture).unwrap().len(), 2);
+
+    let p = resize_profile(&builtin_profile(), 320, 240).unwrap();
+    let dir = temp_dir("dataset");
+    write_dataset(&cfg(p, 23, 1.0), &dir, 0, 3, 2).unwrap();
+    let ds = Dataset::open(&format!("cornell:{}", dir.display()).parse().unwrap()).unwrap();
+    assert_eq!(ds.len(), 3);
+    for i in 0..3 {
+        assert_eq!(ds.samples[i].id, format!("pcds23_{i:05}"));
+        let sample = ds.load(i).unwrap();
+        let (rgb, depth) = (
+            sample.frame.rgb.as_ref().unwrap(),
+            sample.frame.depth.as_ref().unwrap(),
+        );
+        assert_eq!(
+            (rgb.width, rgb.height, depth.width, depth.height),
+            (320, 240, 320, 240)
+        );
+        let json = std::fs::read_to_string(ScenePaths::new(&dir, 23, i as u64).json).unwrap();
+        let rec: SceneRecord = serde_json::from_str(&json).unwrap();
+        assert!(!sample.rects.is_empty());
+        assert_eq!(sample.rects.len(), rec.grasps.len());
+        // The reader rounds corners to whole pixels, as the reference loaders do.
+        for (r, g) in sample.rects.iter().zip(&rec.grasps) {
+            let c = r.center();
+            assert!((f64::from(c[0]) - g.center_px[0]).abs() <= 0.5 + 1e-6);
+            assert!((f64::from(c[1]) - g.center_px[1]).abs() <= 0.5 + 1e-6);
+            assert!((f64::from(r.length()) - g.length_px).abs() <= 1.5);
+            assert!((f64::from(r.width()) - g.width_px).abs() <= 1.5);
+            let tol = (1.5 / g.length_px).atan() + 1e-6;
+            assert!(
+                angle_gap(f64::from(r.angle()), g.angle_rad) <= tol,
+                "{} vs {}",
+                r.angle(),
+                g.angle_rad
+            );
+        }
+    }
+}
