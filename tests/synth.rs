@@ -432,6 +432,7 @@ fn cli_rejects_bad_arguments_with_exit_code_2() {
         &["--size", "0x10"],
         &["--noise=-1"],
         &["--size", "abc"],
+        &["--jaw-m", "0"],
     ] {
         let o = run_synth(&out, args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
@@ -490,4 +491,24 @@ fn synth_output_loads_through_the_cornell_dataset_reader() {
             );
         }
     }
+}
+
+#[test]
+fn cli_jaw_option_sets_the_rectangle_jaw() {
+    let out = temp_dir("jaw");
+    let o = run_synth(
+        &out,
+        &[
+            "--count", "1", "--seed", "3", "--size", "320x240", "--jaw-m", "0.045",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json = std::fs::read_to_string(ScenePaths::new(&out, 3, 0).json).unwrap();
+    let rec: SceneRecord = serde_json::from_str(&json).unwrap();
+    assert!(!rec.grasps.is_empty());
+    assert_eq!(rec.gripper.jaw_length_m, 0.045);
+    assert!(rec
+        .grasps
+        .iter()
+        .all(|g| g.jaw_m == 0.045 && g.width_px > 8.0));
 }

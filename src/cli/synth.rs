@@ -32,6 +32,10 @@ pub struct SynthArgs {
     /// Image size WxH; intrinsics are scaled from the profile's size.
     #[arg(long)]
     size: Option<String>,
+    /// Jaw size of the ground-truth rectangles in metres (default: the profile's
+    /// gripper.jaw_length_m); Cornell's hand labels are about 0.045 m at 1.2 m.
+    #[arg(long)]
+    jaw_m: Option<f64>,
     /// Depth-noise scale (0: exact depth, no holes).
     #[arg(long, default_value_t = 1.0)]
     noise: f64,
@@ -80,6 +84,14 @@ pub fn run(a: SynthArgs) -> Result<()> {
     if let Some(s) = &a.size {
         let (w, h) = parse_size(s)?;
         profile = resize_profile(&profile, w, h)?;
+    }
+    if let Some(j) = a.jaw_m {
+        if !(j.is_finite() && j > 0.0 && j <= 0.5) {
+            return Err(Error::invalid(format!(
+                "--jaw-m must be in (0, 0.5] metres, got {j}"
+            )));
+        }
+        profile.gripper.jaw_length_m = j;
     }
     let (min_objects, max_objects) = parse_objects(&a.objects)?;
     let (width, height, camera) = (profile.width, profile.height, profile.id.clone());
