@@ -230,6 +230,10 @@ pub struct Overrides {
     pub grpc_addr: Option<SocketAddr>,
     pub arch: Option<Arch>,
     pub variant: Option<McfgVariant>,
+    pub modality: Option<Modality>,
+    pub input_size: Option<usize>,
+    pub channel_size: Option<usize>,
+    pub width_scale: Option<f32>,
     pub weights: Option<PathBuf>,
     pub cameras_dir: Option<PathBuf>,
     pub log_level: Option<String>,
@@ -305,8 +309,23 @@ impl Config {
         set(&mut self.cameras.dir, &o.cameras_dir);
         set(&mut self.logging.level, &o.log_level);
         set(&mut self.logging.format, &o.log_format);
+        let m = &mut self.model;
+        for (dst, src) in [
+            (&mut m.input_size, o.input_size),
+            (&mut m.channel_size, o.channel_size),
+        ] {
+            if src.is_some() {
+                *dst = src;
+            }
+        }
         if o.variant.is_some() {
-            self.model.variant = o.variant;
+            m.variant = o.variant;
+        }
+        if o.modality.is_some() {
+            m.modality = o.modality;
+        }
+        if o.width_scale.is_some() {
+            m.width_scale = o.width_scale;
         }
         if o.weights.is_some() {
             self.model.weights.clone_from(&o.weights);

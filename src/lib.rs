@@ -17,6 +17,7 @@ pub mod pipeline;
 pub mod postprocess;
 pub mod preprocess;
 pub mod proto;
+pub mod render;
 pub mod server;
 pub mod service;
 pub mod shared;

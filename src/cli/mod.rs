@@ -50,7 +50,11 @@ pub enum Format {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_logging();
+    // `serve` sets logging up from its configuration once that is loaded.
+    if !matches!(cli.command, Command::Serve(_)) {
+        let level = std::env::var("GRASPD_LOG").unwrap_or_else(|_| "warn".into());
+        init_logging(&level, crate::config::LogFormat::Text);
+    }
     let result = match cli.command {
         Command::Detect(a) => detect::run(a),
         Command::Forward(a) => forward::run(a),
@@ -81,11 +85,17 @@ fn exit_code(e: &crate::Error) -> u8 {
     }
 }
 
-fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("GRASPD_LOG")
+/// Logs to stderr: `filter` is a tracing `EnvFilter` directive (an invalid one
+/// falls back to `warn`; `graspd serve` validated its own before this), lines are
+/// text or one JSON object each. A second call is a no-op.
+pub(crate) fn init_logging(filter: &str, format: crate::config::LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_new(filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt()
+    let b = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
+        .with_writer(std::io::stderr);
+    let _ = match format {
+        crate::config::LogFormat::Text => b.try_init(),
+        crate::config::LogFormat::Json => b.json().with_current_span(true).try_init(),
+    };
 }

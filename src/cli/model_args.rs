@@ -10,9 +10,9 @@ use crate::model::{Arch, McfgVariant, Modality, ModelCard, ModelSpec};
 
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
-    /// Architecture: mcfg-net, grconvnet3, ggcnn, ggcnn2.
-    #[arg(long, default_value = "mcfg-net")]
-    pub model: String,
+    /// Architecture: mcfg-net (default), grconvnet3, ggcnn, ggcnn2.
+    #[arg(long)]
+    pub model: Option<String>,
     /// MCFG-Net variant: full, i (no modules), ii (MSFEM only), iii (CFAM only).
     #[arg(long)]
     pub variant: Option<String>,
@@ -34,9 +34,15 @@ pub struct ModelArgs {
 }
 
 impl ModelArgs {
+    /// `--model`, MCFG-Net when absent. (`graspd serve` reads `model` itself:
+    /// there an absent flag leaves the configured architecture alone.)
+    pub fn arch(&self) -> Result<Arch> {
+        self.model.as_deref().map_or(Ok(Arch::McfgNet), str::parse)
+    }
+
     /// The card (and spec) these flags describe.
     pub fn resolve(&self) -> Result<ModelCard> {
-        let arch: Arch = self.model.parse()?;
+        let arch = self.arch()?;
         let mut card = match &self.weights {
             Some(w) => {
                 if !w.is_file() {
@@ -78,7 +84,7 @@ impl ModelArgs {
         self.weights.as_ref().ok_or_else(|| {
             Error::invalid(format!(
                 "--weights is required for {} (no embedded default weights for it in this build)",
-                self.model
+                self.model.as_deref().unwrap_or("mcfg-net")
             ))
         })
     }

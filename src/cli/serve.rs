@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use super::ModelArgs;
 use crate::config::{Config, Overrides};
 use crate::error::{Error, Result};
 use crate::server::{run as serve, Listeners};
@@ -19,30 +20,37 @@ pub struct ServeArgs {
     pub http_addr: Option<SocketAddr>,
     #[arg(long)]
     pub grpc_addr: Option<SocketAddr>,
-    /// Architecture: mcfg-net, grconvnet3, ggcnn, ggcnn2.
-    #[arg(long)]
-    pub model: Option<String>,
-    /// MCFG-Net variant: full, i, ii, iii.
-    #[arg(long)]
-    pub variant: Option<String>,
-    /// Weights file (safetensors).
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
+    /// The same model flags as every other subcommand; an absent flag leaves
+    /// the configured value (model.* in the config file or GRASPD_MODEL_*) alone.
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Camera profile directory (*.toml).
     #[arg(long)]
     pub cameras: Option<PathBuf>,
+    /// Log filter: trace, debug, info, warn, error or e.g. graspd=debug,tower=warn.
+    #[arg(long)]
+    pub log_level: Option<String>,
+    /// Log line format: text or json.
+    #[arg(long)]
+    pub log_format: Option<String>,
 }
 
 impl ServeArgs {
     pub fn overrides(&self) -> Result<Overrides> {
+        let m = &self.model;
         Ok(Overrides {
             http_addr: self.http_addr,
             grpc_addr: self.grpc_addr,
-            arch: self.model.as_deref().map(str::parse).transpose()?,
-            variant: self.variant.as_deref().map(str::parse).transpose()?,
-            weights: self.weights.clone(),
+            arch: m.model.as_deref().map(str::parse).transpose()?,
+            variant: m.variant.as_deref().map(str::parse).transpose()?,
+            modality: m.modality.as_deref().map(str::parse).transpose()?,
+            input_size: m.input_size,
+            channel_size: m.channel_size,
+            width_scale: m.width_scale,
+            weights: m.weights.clone(),
             cameras_dir: self.cameras.clone(),
-            ..Overrides::default()
+            log_level: self.log_level.clone(),
+            log_format: self.log_format.as_deref().map(str::parse).transpose()?,
         })
     }
 }
@@ -70,6 +78,7 @@ async fn signalled() {
 
 pub fn run(a: ServeArgs) -> Result<()> {
     let config = Config::load(a.config.as_deref(), &a.overrides()?)?;
+    super::init_logging(&config.logging.level, config.logging.format);
     let rt = tokio::runtime::Runtime::new()
         .map_err(|e| Error::Config(format!("starting the runtime: {e}")))?;
     rt.block_on(async move {

@@ -9,16 +9,8 @@ use crate::proto::v1 as pb;
 use crate::service::{DetectInput, DetectOutcome, ImageEncoding, ImageInput, Roi, ServiceError};
 
 fn encoding(img: &pb::Image) -> Result<ImageEncoding, ServiceError> {
+    // Zero sizes are refused by the service, the same way for both transports.
     let (width, height) = (img.width as usize, img.height as usize);
-    let raw = |e: ImageEncoding| {
-        if width == 0 || height == 0 {
-            Err(ServiceError::invalid(
-                "raw image encodings need a non-zero width and height",
-            ))
-        } else {
-            Ok(e)
-        }
-    };
     use pb::ImageEncoding as E;
     match E::try_from(img.encoding) {
         Ok(E::Unspecified) => Ok(ImageEncoding::Auto),
@@ -26,9 +18,9 @@ fn encoding(img: &pb::Image) -> Result<ImageEncoding, ServiceError> {
         Ok(E::Jpeg) => Ok(ImageEncoding::Jpeg),
         Ok(E::Png16) => Ok(ImageEncoding::Png16),
         Ok(E::TiffF32) => Ok(ImageEncoding::TiffF32),
-        Ok(E::RawU16) => raw(ImageEncoding::RawU16 { width, height }),
-        Ok(E::RawF32) => raw(ImageEncoding::RawF32 { width, height }),
-        Ok(E::RawRgb8) => raw(ImageEncoding::RawRgb8 { width, height }),
+        Ok(E::RawU16) => Ok(ImageEncoding::RawU16 { width, height }),
+        Ok(E::RawF32) => Ok(ImageEncoding::RawF32 { width, height }),
+        Ok(E::RawRgb8) => Ok(ImageEncoding::RawRgb8 { width, height }),
         Err(_) => Err(ServiceError::invalid(format!(
             "unknown image encoding {}",
             img.encoding
@@ -73,6 +65,7 @@ pub fn detect_input(
         request_id: opt(r.request_id),
         client_id: opt(r.client_id),
         deadline,
+        protocol: "grpc",
     })
 }
 

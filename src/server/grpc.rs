@@ -283,10 +283,9 @@ pub(crate) fn model_info(s: &AppState) -> pb::ModelInfo {
         modality: spec.modality.name().into(),
         input_size: spec.input_size as u32,
         in_channels: spec.in_channels() as u32,
-        // Not computed yet (see the report): 0 = unknown.
-        parameters: 0,
+        parameters: s.parameters,
         weights: s.weights.clone(),
-        weights_sha256: String::new(),
+        weights_sha256: s.weights_sha256.clone(),
         max_batch_size: s.max_batch_size as u32,
         ready: s.ready(),
     }

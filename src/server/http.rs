@@ -13,6 +13,7 @@ use tokio::time::{Duration, Instant};
 
 use super::AppState;
 use crate::geometry::CameraProfile;
+use crate::render;
 use crate::service::{DetectInput, ImageEncoding, ImageInput, Roi, ServiceError};
 
 pub(crate) fn router(state: AppState) -> Router {
@@ -216,6 +217,7 @@ fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
         request_id: j.request_id,
         client_id: j.client_id,
         deadline: None,
+        protocol: "http",
     })
 }
 
@@ -223,7 +225,10 @@ async fn from_multipart(req: Request) -> Result<DetectInput, ServiceError> {
     let mut mp = axum::extract::Multipart::from_request(req, &())
         .await
         .map_err(|e| ServiceError::invalid(format!("multipart: {e}")))?;
-    let mut input = DetectInput::default();
+    let mut input = DetectInput {
+        protocol: "http",
+        ..DetectInput::default()
+    };
     let bad = |e: axum::extract::multipart::MultipartError| {
         ServiceError::invalid(format!("multipart: {e}"))
     };
@@ -279,6 +284,12 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
         .unwrap_or("")
         .to_ascii_lowercase();
     let deadline = deadline(req.headers(), t0)?;
+    let wants_png = req
+        .headers()
+        .get_all(header::ACCEPT)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .any(|v| v.to_ascii_lowercase().contains("image/png"));
     let is_json = ctype.starts_with("application/json");
     let is_multipart = ctype.starts_with("multipart/form-data");
     if !is_json && !is_multipart {
@@ -298,10 +309,28 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
     };
     input.deadline = deadline;
     let outcome = s.svc.detect(input).await?;
+    if wants_png {
+        return drawn_png(&outcome).await;
+    }
     Ok(json_response(
         StatusCode::OK,
         &outcome.to_output(s.svc.card()),
     ))
+}
+
+/// The request's frame with its grasps drawn, as a PNG (on the blocking pool:
+/// encoding a 640x480 PNG is milliseconds of CPU).
+async fn drawn_png(o: &crate::service::DetectOutcome) -> ApiResult<Response> {
+    let frame = o.frame.clone();
+    let grasps: Vec<render::DrawnGrasp> = o.detections.iter().map(Into::into).collect();
+    let png = tokio::task::spawn_blocking(move || {
+        let bg = render::frame_background(&frame)?;
+        render::encode_png(&render::draw_grasps(&bg, &grasps))
+    })
+    .await
+    .map_err(|e| ServiceError::Internal(format!("drawing: {e}")))?
+    .map_err(|e| ServiceError::Internal(format!("drawing: {e}")))?;
+    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
 async fn list_cameras(State(s): State<AppState>) -> Response {
@@ -395,6 +424,7 @@ async fn model(State(s): State<AppState>) -> Response {
     let body = serde_json::json!({
         "id": i.id, "arch": i.arch, "variant": i.variant, "modality": i.modality,
         "input_size": i.input_size, "in_channels": i.in_channels, "weights": i.weights,
+        "parameters": i.parameters, "weights_sha256": i.weights_sha256,
         "max_batch_size": i.max_batch_size, "ready": i.ready, "card": s.svc.card(),
     });
     json_response(StatusCode::OK, &body)

@@ -40,6 +40,10 @@ pub(crate) struct AppState {
     pub draining: Arc<AtomicBool>,
     /// "embedded" or the weights path, for `GetModel`.
     pub weights: String,
+    /// Trainable parameters of the served network.
+    pub parameters: u64,
+    /// Hex SHA-256 of the weights file as it was loaded; empty when embedded.
+    pub weights_sha256: String,
     pub max_batch_size: usize,
     pub max_body_bytes: usize,
 }
@@ -87,6 +91,23 @@ pub fn load_detector(config: &Config) -> Result<Detector> {
     Detector::load(spec, card, weights, Device::Cpu)
 }
 
+/// Lower-case hex SHA-256 of a file, streamed (weights can be large).
+pub fn sha256_file(path: &std::path::Path) -> Result<String> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut h = sha2::Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = f.read(&mut buf).map_err(|e| Error::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
 /// Serves until `shutdown` resolves, then drains and returns `Ok`.
 pub async fn run(
     config: Config,
@@ -95,6 +116,11 @@ pub async fn run(
 ) -> Result<()> {
     config.validate()?;
     let detector = load_detector(&config)?;
+    let parameters = crate::model::weights::param_count(detector.spec())? as u64;
+    let weights_sha256 = match &config.model.weights {
+        Some(p) => sha256_file(p)?,
+        None => String::new(),
+    };
     let cameras = CameraRegistry::load(&config.cameras.dir)?;
     let svc = DetectService::start(
         detector,
@@ -111,6 +137,8 @@ pub async fn run(
             .as_ref()
             .map(|p| p.display().to_string())
             .unwrap_or_else(|| "embedded".into()),
+        parameters,
+        weights_sha256,
         max_batch_size: config.batching.max_batch_size,
         max_body_bytes: config.server.max_body_bytes as usize,
     };
@@ -126,7 +154,10 @@ pub async fn run(
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
     };
-    let msg = state.max_body_bytes;
+    // Twice the body limit, so that a message somewhat over it still reaches the
+    // service and gets the table's INVALID_ARGUMENT (with the limit named)
+    // rather than tonic's own OUT_OF_RANGE.
+    let msg = state.max_body_bytes.saturating_mul(2);
     let grpc_server = tonic::transport::Server::builder()
         .add_service(health)
         .add_service(reflection)

@@ -5,7 +5,9 @@ pub mod backend;
 pub mod cameras;
 pub mod engine;
 pub mod errors;
+mod input;
 pub mod metrics;
+mod outcome;
 mod queue;
 pub mod request;
 pub mod stats;
@@ -19,9 +21,8 @@ pub use engine::{
     SubmitOptions,
 };
 pub use errors::ServiceError;
+pub use input::{DetectInput, ImageEncoding, ImageInput, Roi};
 pub use metrics::Metrics;
-pub use request::{
-    DetectInput, DetectOutcome, DetectService, ImageEncoding, ImageInput, Roi, ServiceLimits,
-    Timings,
-};
+pub use outcome::{DetectOutcome, Timings};
+pub use request::{DetectService, ServiceLimits};
 pub use stats::{EngineStats, StatsSnapshot};

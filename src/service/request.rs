@@ -6,181 +6,25 @@
 //! run on tokio's blocking pool, the frame is submitted to the batching engine,
 //! and post-processing plus poses run on the blocking pool again.
 
-use std::io::Cursor;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use tokio::time::{Duration, Instant};
+use tracing::Instrument;
 
 use super::backend::DetectorBackend;
 use super::cameras::CameraRegistry;
 use super::errors::ServiceError;
+use super::input::{declared_pixels, decode, roi_geometry};
 use super::metrics::Metrics;
+use super::{DetectInput, DetectOutcome, ImageInput, Timings};
 use super::{DrainReport, EngineConfig, EngineHandle, SubmitOptions};
 use crate::config::Config;
 use crate::geometry::CameraProfile;
-use crate::image_io::{decode_depth, decode_rgb, DepthEncoding, Frame, RgbEncoding};
 use crate::model::{ModelCard, ModelSpec};
-use crate::output::{CropOutput, DetectOutput, GraspOutput, ImageOutput, ModelOutput};
-use crate::pipeline::{attach_poses, Detection, Detector, StageTimings};
+use crate::pipeline::{attach_poses, Detector};
 use crate::postprocess::{detect_grasps, post_process_maps, PostConfig};
-use crate::preprocess::{preprocess, InputGeometry, PixelTransform};
-
-/// How an image's bytes are encoded (the proto's `ImageEncoding`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum ImageEncoding {
-    /// Recognised by magic bytes (PNG, JPEG, TIFF).
-    #[default]
-    Auto,
-    Png,
-    Jpeg,
-    /// 16-bit grey PNG depth, times the depth scale.
-    Png16,
-    TiffF32,
-    RawU16 {
-        width: usize,
-        height: usize,
-    },
-    RawF32 {
-        width: usize,
-        height: usize,
-    },
-    RawRgb8 {
-        width: usize,
-        height: usize,
-    },
-}
-
-impl ImageEncoding {
-    fn rgb(self) -> Result<RgbEncoding, ServiceError> {
-        Ok(match self {
-            ImageEncoding::Auto => RgbEncoding::Auto,
-            ImageEncoding::Png => RgbEncoding::Png,
-            ImageEncoding::Jpeg => RgbEncoding::Jpeg,
-            ImageEncoding::RawRgb8 { width, height } => RgbEncoding::Raw { width, height },
-            other => {
-                return Err(ServiceError::invalid(format!(
-                    "{other:?} is not a colour encoding"
-                )))
-            }
-        })
-    }
-
-    fn depth(self) -> Result<DepthEncoding, ServiceError> {
-        Ok(match self {
-            ImageEncoding::Auto => DepthEncoding::Auto,
-            // A depth PNG can only be the 16-bit kind.
-            ImageEncoding::Png | ImageEncoding::Png16 => DepthEncoding::Png16,
-            ImageEncoding::TiffF32 => DepthEncoding::TiffF32,
-            ImageEncoding::RawU16 { width, height } => DepthEncoding::RawU16 { width, height },
-            ImageEncoding::RawF32 { width, height } => DepthEncoding::RawF32 { width, height },
-            other => {
-                return Err(ServiceError::invalid(format!(
-                    "{other:?} is not a depth encoding"
-                )))
-            }
-        })
-    }
-
-    fn raw_dims(self) -> Option<(usize, usize)> {
-        match self {
-            ImageEncoding::RawU16 { width, height }
-            | ImageEncoding::RawF32 { width, height }
-            | ImageEncoding::RawRgb8 { width, height } => Some((width, height)),
-            _ => None,
-        }
-    }
-}
-
-#[derive(Clone, Debug, Default)]
-pub struct ImageInput {
-    pub bytes: Vec<u8>,
-    pub encoding: ImageEncoding,
-}
-
-/// Region of interest in original pixels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Roi {
-    pub x: u32,
-    pub y: u32,
-    pub width: u32,
-    pub height: u32,
-}
-
-#[derive(Clone, Debug, Default)]
-pub struct DetectInput {
-    /// Names a camera profile: its depth scale applies and poses are computed.
-    pub camera_id: Option<String>,
-    pub rgb: Option<ImageInput>,
-    pub depth: Option<ImageInput>,
-    /// Metres per depth unit; overrides the camera's.
-    pub depth_scale: Option<f64>,
-    /// 0 = the server default.
-    pub top_k: u32,
-    pub min_quality: Option<f32>,
-    pub roi: Option<Roi>,
-    pub request_id: Option<String>,
-    /// Fairness key; the camera id when absent.
-    pub client_id: Option<String>,
-    /// Capped by the server's maximum; the server default when absent.
-    pub deadline: Option<Instant>,
-}
-
-/// Microseconds per stage of one request.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub struct Timings {
-    pub decode_us: u64,
-    pub queue_us: u64,
-    pub inference_us: u64,
-    pub postprocess_us: u64,
-    pub total_us: u64,
-}
-
-#[derive(Clone, Debug)]
-pub struct DetectOutcome {
-    /// Best first.
-    pub detections: Vec<Detection>,
-    pub camera_id: Option<String>,
-    pub request_id: Option<String>,
-    pub model_id: String,
-    pub image_width: usize,
-    pub image_height: usize,
-    /// Network pixel -> original pixel.
-    pub transform: PixelTransform,
-    pub network_size: usize,
-    pub depth_holes: usize,
-    pub timings: Timings,
-    /// Frames in the forward pass this one shared.
-    pub batch_size: usize,
-}
-
-impl DetectOutcome {
-    pub fn grasps(&self) -> Vec<GraspOutput> {
-        self.detections.iter().map(GraspOutput::new).collect()
-    }
-
-    /// The `graspd detect --format json` document.
-    pub fn to_output(&self, card: &ModelCard) -> DetectOutput {
-        DetectOutput {
-            model: ModelOutput {
-                id: self.model_id.clone(),
-                card: card.clone(),
-            },
-            image: ImageOutput {
-                width: self.image_width,
-                height: self.image_height,
-                crop: CropOutput::new(&self.transform, self.network_size),
-                depth_holes: self.depth_holes,
-            },
-            grasps: self.grasps(),
-            timings_us: StageTimings {
-                preprocess_us: self.timings.decode_us,
-                inference_us: self.timings.inference_us,
-                postprocess_us: self.timings.postprocess_us,
-            },
-        }
-    }
-}
+use crate::preprocess::{preprocess, InputGeometry};
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct ServiceLimits {
@@ -328,7 +172,39 @@ impl DetectService {
             .map_err(join_err)?
     }
 
+    /// One request, inside a `detect` span carrying its ids; the outcome (code,
+    /// batch size, stage timings) is logged at debug, failures at info.
     pub async fn detect(&self, req: DetectInput) -> Result<DetectOutcome, ServiceError> {
+        let span = tracing::info_span!(
+            "detect",
+            request_id = req.request_id.as_deref().unwrap_or(""),
+            client_id = req.client_id.as_deref().unwrap_or(""),
+            camera_id = req.camera_id.as_deref().unwrap_or(""),
+            protocol = req.protocol,
+            batch_size = tracing::field::Empty,
+        );
+        let r = self.detect_inner(req).instrument(span.clone()).await;
+        let _in = span.enter();
+        match &r {
+            Ok(o) => {
+                span.record("batch_size", o.batch_size);
+                let t = &o.timings;
+                tracing::debug!(
+                    grasps = o.detections.len(),
+                    decode_us = t.decode_us,
+                    queue_us = t.queue_us,
+                    inference_us = t.inference_us,
+                    postprocess_us = t.postprocess_us,
+                    total_us = t.total_us,
+                    "answered"
+                );
+            }
+            Err(e) => tracing::info!(kind = e.kind(), error = %e, "refused"),
+        }
+        r
+    }
+
+    async fn detect_inner(&self, req: DetectInput) -> Result<DetectOutcome, ServiceError> {
         let t0 = Instant::now();
         let i = &self.inner;
         let lim = &i.limits;
@@ -410,13 +286,14 @@ impl DetectService {
         post.min_quality = req.min_quality;
         let raw = done.output;
         let (image_width, image_height) = frame.size();
-        let detections = tokio::task::spawn_blocking(move || {
+        let (detections, frame) = tokio::task::spawn_blocking(move || {
             let maps = post_process_maps(&raw.pos, &raw.cos, &raw.sin, &raw.width, &post)?;
             let grasps = detect_grasps(&maps, &post)?
                 .into_iter()
                 .map(|g| (g, g.to_original(&transform)))
                 .collect();
-            attach_poses(grasps, &frame, camera.as_deref())
+            let d = attach_poses(grasps, &frame, camera.as_deref())?;
+            Ok::<_, crate::Error>((d, frame))
         })
         .await
         .map_err(join_err)??;
@@ -446,6 +323,7 @@ impl DetectService {
                 total_us: us(t3 - t0),
             },
             batch_size: done.batch_size,
+            frame: Arc::new(frame),
         })
     }
 
@@ -468,6 +346,11 @@ impl DetectService {
             )));
         }
         for (what, img) in [("rgb", rgb), ("depth", depth)] {
+            if let Some((0, _) | (_, 0)) = img.and_then(|i| i.encoding.raw_dims()) {
+                return Err(ServiceError::invalid(format!(
+                    "the {what} image: raw encodings need a non-zero width and height"
+                )));
+            }
             let Some(px) = img.and_then(declared_pixels) else {
                 continue;
             };
@@ -480,65 +363,4 @@ impl DetectService {
         }
         Ok(())
     }
-}
-
-/// Width times height as declared by the encoding or the file header; `None`
-/// when the header cannot be read (decoding then reports why).
-fn declared_pixels(img: &ImageInput) -> Option<u64> {
-    if let Some((w, h)) = img.encoding.raw_dims() {
-        return Some(w as u64 * h as u64);
-    }
-    let (w, h) = image::ImageReader::new(Cursor::new(&img.bytes))
-        .with_guessed_format()
-        .ok()?
-        .into_dimensions()
-        .ok()?;
-    Some(w as u64 * h as u64)
-}
-
-fn decode(
-    rgb: Option<ImageInput>,
-    depth: Option<ImageInput>,
-    depth_scale: f32,
-    camera: Option<&CameraProfile>,
-) -> Result<Frame, ServiceError> {
-    let rgb = rgb
-        .map(|i| decode_rgb(&i.bytes, i.encoding.rgb()?).map_err(ServiceError::from))
-        .transpose()?;
-    let depth = depth
-        .map(|i| {
-            decode_depth(&i.bytes, i.encoding.depth()?, depth_scale).map_err(ServiceError::from)
-        })
-        .transpose()?;
-    let frame = Frame::new(rgb, depth)?;
-    if let Some(c) = camera {
-        let (w, h) = frame.size();
-        if (w, h) != (c.width as usize, c.height as usize) {
-            return Err(ServiceError::invalid(format!(
-                "the frame is {w}x{h} but camera {:?} is calibrated for {}x{}",
-                c.id, c.width, c.height
-            )));
-        }
-    }
-    Ok(frame)
-}
-
-fn roi_geometry(r: Roi, (w, h): (usize, usize)) -> Result<InputGeometry, ServiceError> {
-    let (x, y, rw, rh) = (
-        r.x as usize,
-        r.y as usize,
-        r.width as usize,
-        r.height as usize,
-    );
-    if rw == 0 || rh == 0 || x + rw > w || y + rh > h {
-        return Err(ServiceError::invalid(format!(
-            "roi {rw}x{rh} at ({x}, {y}) is empty or not inside the {w}x{h} frame"
-        )));
-    }
-    Ok(InputGeometry::Roi {
-        x,
-        y,
-        width: rw,
-        height: rh,
-    })
 }

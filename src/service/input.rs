@@ -1,0 +1,175 @@
+//! What a detect request carries, transport-neutral, and the decoding of its
+//! images into a [`Frame`] (run on the blocking pool by the request path).
+
+use std::io::Cursor;
+
+use tokio::time::Instant;
+
+use super::errors::ServiceError;
+use crate::geometry::CameraProfile;
+use crate::image_io::{decode_depth, decode_rgb, DepthEncoding, Frame, RgbEncoding};
+use crate::preprocess::InputGeometry;
+
+/// How an image's bytes are encoded (the proto's `ImageEncoding`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ImageEncoding {
+    /// Recognised by magic bytes (PNG, JPEG, TIFF).
+    #[default]
+    Auto,
+    Png,
+    Jpeg,
+    /// 16-bit grey PNG depth, times the depth scale.
+    Png16,
+    TiffF32,
+    RawU16 {
+        width: usize,
+        height: usize,
+    },
+    RawF32 {
+        width: usize,
+        height: usize,
+    },
+    RawRgb8 {
+        width: usize,
+        height: usize,
+    },
+}
+
+impl ImageEncoding {
+    fn rgb(self) -> Result<RgbEncoding, ServiceError> {
+        Ok(match self {
+            ImageEncoding::Auto => RgbEncoding::Auto,
+            ImageEncoding::Png => RgbEncoding::Png,
+            ImageEncoding::Jpeg => RgbEncoding::Jpeg,
+            ImageEncoding::RawRgb8 { width, height } => RgbEncoding::Raw { width, height },
+            other => {
+                return Err(ServiceError::invalid(format!(
+                    "{other:?} is not a colour encoding"
+                )))
+            }
+        })
+    }
+
+    fn depth(self) -> Result<DepthEncoding, ServiceError> {
+        Ok(match self {
+            ImageEncoding::Auto => DepthEncoding::Auto,
+            // A depth PNG can only be the 16-bit kind.
+            ImageEncoding::Png | ImageEncoding::Png16 => DepthEncoding::Png16,
+            ImageEncoding::TiffF32 => DepthEncoding::TiffF32,
+            ImageEncoding::RawU16 { width, height } => DepthEncoding::RawU16 { width, height },
+            ImageEncoding::RawF32 { width, height } => DepthEncoding::RawF32 { width, height },
+            other => {
+                return Err(ServiceError::invalid(format!(
+                    "{other:?} is not a depth encoding"
+                )))
+            }
+        })
+    }
+
+    pub(crate) fn raw_dims(self) -> Option<(usize, usize)> {
+        match self {
+            ImageEncoding::RawU16 { width, height }
+            | ImageEncoding::RawF32 { width, height }
+            | ImageEncoding::RawRgb8 { width, height } => Some((width, height)),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct ImageInput {
+    pub bytes: Vec<u8>,
+    pub encoding: ImageEncoding,
+}
+
+/// Region of interest in original pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Roi {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct DetectInput {
+    /// Names a camera profile: its depth scale applies and poses are computed.
+    pub camera_id: Option<String>,
+    pub rgb: Option<ImageInput>,
+    pub depth: Option<ImageInput>,
+    /// Metres per depth unit; overrides the camera's.
+    pub depth_scale: Option<f64>,
+    /// 0 = the server default.
+    pub top_k: u32,
+    pub min_quality: Option<f32>,
+    pub roi: Option<Roi>,
+    pub request_id: Option<String>,
+    /// Fairness key; the camera id when absent.
+    pub client_id: Option<String>,
+    /// Capped by the server's maximum; the server default when absent.
+    pub deadline: Option<Instant>,
+    /// "grpc" or "http", for the request's log span; empty in-process.
+    pub protocol: &'static str,
+}
+
+/// Width times height as declared by the encoding or the file header; `None`
+/// when the header cannot be read (decoding then reports why).
+pub(crate) fn declared_pixels(img: &ImageInput) -> Option<u64> {
+    if let Some((w, h)) = img.encoding.raw_dims() {
+        // Saturating: a declared size whose product overflows is over any limit.
+        return Some((w as u64).saturating_mul(h as u64));
+    }
+    let (w, h) = image::ImageReader::new(Cursor::new(&img.bytes))
+        .with_guessed_format()
+        .ok()?
+        .into_dimensions()
+        .ok()?;
+    Some(u64::from(w) * u64::from(h))
+}
+
+pub(crate) fn decode(
+    rgb: Option<ImageInput>,
+    depth: Option<ImageInput>,
+    depth_scale: f32,
+    camera: Option<&CameraProfile>,
+) -> Result<Frame, ServiceError> {
+    let rgb = rgb
+        .map(|i| decode_rgb(&i.bytes, i.encoding.rgb()?).map_err(ServiceError::from))
+        .transpose()?;
+    let depth = depth
+        .map(|i| {
+            decode_depth(&i.bytes, i.encoding.depth()?, depth_scale).map_err(ServiceError::from)
+        })
+        .transpose()?;
+    let frame = Frame::new(rgb, depth)?;
+    if let Some(c) = camera {
+        let (w, h) = frame.size();
+        if (w, h) != (c.width as usize, c.height as usize) {
+            return Err(ServiceError::invalid(format!(
+                "the frame is {w}x{h} but camera {:?} is calibrated for {}x{}",
+                c.id, c.width, c.height
+            )));
+        }
+    }
+    Ok(frame)
+}
+
+pub(crate) fn roi_geometry(r: Roi, (w, h): (usize, usize)) -> Result<InputGeometry, ServiceError> {
+    let (x, y, rw, rh) = (
+        r.x as usize,
+        r.y as usize,
+        r.width as usize,
+        r.height as usize,
+    );
+    if rw == 0 || rh == 0 || x + rw > w || y + rh > h {
+        return Err(ServiceError::invalid(format!(
+            "roi {rw}x{rh} at ({x}, {y}) is empty or not inside the {w}x{h} frame"
+        )));
+    }
+    Ok(InputGeometry::Roi {
+        x,
+        y,
+        width: rw,
+        height: rh,
+    })
+}
