@@ -214,6 +214,7 @@ async fn a_flooding_camera_does_not_starve_another() {
     // First come, first served would put each of camera B's frames behind the
     // whole backlog (at least 12); round-robin puts it behind at most the frame
     // running, one turn of A, and what finished while it was being decoded.
+    println!("camera A frames answered while each camera B frame was served: {waited:?}");
     assert!(
         waited.iter().all(|&n| n <= 5),
         "A frames served meanwhile: {waited:?}"

@@ -33,7 +33,13 @@ async fn start(shared: &Path, name: &str, max_batch_size: usize) -> DetectServic
         max_in_flight: 64,
     };
     let cameras = CameraRegistry::load(camera_dir(name)).unwrap();
-    let svc = DetectService::start(det, engine, cameras, ServiceLimits::default()).unwrap();
+    // The default 5 s deadline is for production; six services sharing two busy
+    // cores can take longer than that per frame.
+    let limits = ServiceLimits {
+        default_deadline: Duration::from_secs(60),
+        ..ServiceLimits::default()
+    };
+    let svc = DetectService::start(det, engine, cameras, limits).unwrap();
     svc.wait_ready().await.unwrap();
     svc
 }

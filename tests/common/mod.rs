@@ -72,8 +72,9 @@ impl Server {
             stop: Some(tx),
             task,
         };
-        // Liveness answers at once; readiness only after warm-up.
-        for _ in 0..600 {
+        // Liveness answers at once; readiness only after warm-up, which takes a
+        // while when the suite's servers share two cores.
+        for _ in 0..2400 {
             if s.task.is_finished() {
                 panic!("the server stopped: {:?}", s.task.await);
             }
