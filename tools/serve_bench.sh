@@ -26,7 +26,7 @@ grpc_addr = "$GRPC"
 arch = "grconvnet3"
 weights = "$W"
 [batching]
-max_batch_size = 16
+max_batch_size = ${MAXB:-16}
 max_wait_ms = 2.0
 queue_capacity = 64
 max_in_flight = 128
@@ -39,9 +39,10 @@ EOF
 "$BIN" serve --config "$OUT/serve.toml" 2>"$OUT/serve.log" &
 SERVE=$!
 trap 'kill -TERM $SERVE 2>/dev/null || true' EXIT
-for _ in $(seq 600); do
+# Warm-up runs every batch size 1..=16 before readiness: minutes on a busy machine.
+for _ in $(seq 1200); do
     curl -sf "http://$HTTP/readyz" >/dev/null && break
-    sleep 0.2
+    sleep 0.5
 done
 curl -sf "http://$HTTP/readyz" >/dev/null
 load() {
@@ -51,7 +52,6 @@ load() {
 load -c 4 -n 24 >/dev/null # warm the allocator and the connection
 for c in 1 4 16; do
     load -c "$c" -n "$N" --format json >"$OUT/load_c$c.json"
-    load -c "$c" -n "$N" | tee "$OUT/load_c$c.txt" | head -12
 done
 curl -sf "http://$HTTP/metrics" | grep -E '^graspd_(batch_size|inferences)' >"$OUT/metrics.txt"
 kill -TERM $SERVE
