@@ -40,6 +40,9 @@ pub struct ServerConfig {
     pub drain_timeout_ms: u64,
     /// Largest HTTP request body (and gRPC message) accepted.
     pub max_body_bytes: u64,
+    /// Network worker threads (rayon pool and candle); 0 = every core.
+    /// `--threads` / `GRASPD_THREADS` take precedence.
+    pub threads: usize,
 }
 
 impl Default for ServerConfig {
@@ -49,6 +52,7 @@ impl Default for ServerConfig {
             grpc_addr: SocketAddr::from(([127, 0, 0, 1], 50051)),
             drain_timeout_ms: 10_000,
             max_body_bytes: 32 << 20,
+            threads: 0,
         }
     }
 }
@@ -331,6 +335,7 @@ impl Config {
                 1024.0,
                 (1u64 << 30) as f64,
             ),
+            ("server.threads", s.threads as f64, 0.0, 1024.0),
             (
                 "batching.max_batch_size",
                 b.max_batch_size as f64,

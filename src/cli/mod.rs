@@ -2,6 +2,7 @@
 //! parses, sets up logging and turns domain errors into one clear line and a
 //! non-zero exit code (never a panic trace for bad input).
 
+mod bench;
 mod detect;
 mod forward;
 mod load;
@@ -10,6 +11,7 @@ mod model_info;
 mod serve;
 
 use std::process::ExitCode;
+use std::sync::OnceLock;
 
 use clap::{Parser, Subcommand};
 
@@ -22,6 +24,10 @@ pub use model_args::ModelArgs;
     about = "Grasp detection for robot cells: MCFG-Net, GR-ConvNet3, GG-CNN, GG-CNN2"
 )]
 struct Cli {
+    /// Worker threads for the network (rayon pool and candle). Default: serve's
+    /// `server.threads`, else RAYON_NUM_THREADS, else every core.
+    #[arg(long, global = true, env = "GRASPD_THREADS")]
+    threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -38,6 +44,9 @@ enum Command {
     Load(load::LoadArgs),
     /// Serve detection over gRPC and HTTP until SIGINT/SIGTERM.
     Serve(serve::ServeArgs),
+    /// Time network forwards, per-layer costs and the work around them.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
 }
 
 /// Output format of the reporting commands.
@@ -51,12 +60,17 @@ pub enum Format {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
+    if let Err(e) = requested_threads(&cli).and_then(init_threads) {
+        eprintln!("error: {e}");
+        return ExitCode::from(exit_code(&e));
+    }
     let result = match cli.command {
         Command::Detect(a) => detect::run(a),
         Command::Forward(a) => forward::run(a),
         Command::ModelInfo(a) => model_info::run(a),
         Command::Load(a) => load::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Bench(c) => bench::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -79,6 +93,64 @@ fn exit_code(e: &crate::Error) -> u8 {
         | Io { .. } => 2,
         Tensor(_) => 1,
     }
+}
+
+static THREADS: OnceLock<usize> = OnceLock::new();
+
+/// The flag (or GRASPD_THREADS); for `serve` without one, the config's
+/// `server.threads` (0 there means the default).
+fn requested_threads(cli: &Cli) -> crate::Result<Option<usize>> {
+    if cli.threads.is_some() {
+        return Ok(cli.threads);
+    }
+    if let Command::Serve(a) = &cli.command {
+        let cfg = crate::config::Config::load(a.config.as_deref(), &a.overrides()?)?;
+        return Ok(Some(cfg.server.threads).filter(|&n| n > 0));
+    }
+    Ok(None)
+}
+
+/// Size the rayon global pool and candle's thread count before any tensor op
+/// runs. `None` keeps RAYON_NUM_THREADS if set, else uses every core.
+/// Returns the count in use; later calls (tests) keep the first pool.
+pub fn init_threads(requested: Option<usize>) -> crate::Result<usize> {
+    let from_env = || {
+        std::env::var("RAYON_NUM_THREADS")
+            .ok()
+            .and_then(|s| s.trim().parse::<usize>().ok())
+            .filter(|&n| n > 0)
+    };
+    let n = match requested {
+        Some(0) => return Err(crate::Error::invalid("--threads must be at least 1")),
+        Some(n) if n > 1024 => {
+            return Err(crate::Error::invalid(format!(
+                "--threads {n} is more than 1024"
+            )))
+        }
+        Some(n) => n,
+        None => from_env().unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+        }),
+    };
+    if let Some(&set) = THREADS.get() {
+        return Ok(set);
+    }
+    // candle reads RAYON_NUM_THREADS on every op (gemm's thread count, its
+    // parallel loops); set here, on the main thread, before any other starts.
+    std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    // Err means a pool already exists (an embedding program built one): keep it.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global();
+    Ok(*THREADS.get_or_init(|| n))
+}
+
+/// Threads in use (after [`init_threads`]; before it, what rayon would use).
+pub fn threads() -> usize {
+    THREADS
+        .get()
+        .copied()
+        .unwrap_or_else(rayon::current_num_threads)
 }
 
 fn init_logging() {

@@ -125,6 +125,7 @@ config_keys!(
     server.grpc_addr,
     server.drain_timeout_ms,
     server.max_body_bytes,
+    server.threads,
     model.arch,
     model.variant,
     model.modality,

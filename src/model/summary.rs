@@ -5,6 +5,7 @@
 //! exact table for any network without per-network bookkeeping.
 
 use std::cell::RefCell;
+use std::time::Instant;
 
 use candle_core::Tensor;
 use serde::Serialize;
@@ -37,6 +38,8 @@ impl LayerRecord {
 
 thread_local! {
     static RECORDER: RefCell<Option<Vec<LayerRecord>>> = const { RefCell::new(None) };
+    // When each record arrived, for `graspd bench --layers`; only while timing.
+    static TIMES: RefCell<Option<Vec<Instant>>> = const { RefCell::new(None) };
 }
 
 /// Whether a recorder is active on this thread (cheap; checked by every layer).
@@ -50,6 +53,11 @@ pub fn record(rec: LayerRecord) {
             v.push(rec);
         }
     });
+    TIMES.with(|t| {
+        if let Some(v) = t.borrow_mut().as_mut() {
+            v.push(Instant::now());
+        }
+    });
 }
 
 /// Run `f` with a recorder active and return what the layers reported.
@@ -58,6 +66,20 @@ pub fn with_recorder<T>(f: impl FnOnce() -> T) -> (T, Vec<LayerRecord>) {
     let out = f();
     let recs = RECORDER.with(|r| r.borrow_mut().take().unwrap_or_default());
     (out, recs)
+}
+
+/// [`with_recorder`] that also returns when `f` started and when each record
+/// arrived: layers record right after computing (candle's CPU ops are eager),
+/// so the gap before a record approximates that layer's time plus any
+/// unrecorded glue (activations, concatenations) since the previous one.
+pub fn with_timed_recorder<T>(
+    f: impl FnOnce() -> T,
+) -> (T, Vec<LayerRecord>, Instant, Vec<Instant>) {
+    TIMES.with(|t| *t.borrow_mut() = Some(Vec::new()));
+    let start = Instant::now();
+    let (out, recs) = with_recorder(f);
+    let times = TIMES.with(|t| t.borrow_mut().take().unwrap_or_default());
+    (out, recs, start, times)
 }
 
 /// Sum of trainable parameters over a named-variable list, skipping BatchNorm

@@ -1,0 +1,208 @@
+//! `graspd bench forward`: forward timings per batch size, the sgemm peak of
+//! this machine, per-layer timings and the non-network costs of one frame.
+
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarMap;
+use clap::{Args, Subcommand};
+
+use super::{Format, ModelArgs};
+use crate::bench::{self, layers::format_table, BenchReport, RunPlan};
+use crate::error::{Error, Result};
+use crate::model::{weights, Arch, ModelSpec};
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Eval forwards of one network: ms per frame (median/min/max) and GFLOP/s per
+    /// batch size, with the sgemm peak and the non-network costs of a 640x480 frame.
+    Forward(BenchForwardArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchForwardArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Comma-separated batch sizes.
+    #[arg(long, default_value = "1")]
+    pub batch: String,
+    /// Timed forwards per batch size.
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
+    /// Untimed forwards before them.
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    /// Network input side (same as --input-size).
+    #[arg(long)]
+    pub size: Option<usize>,
+    #[arg(long, value_enum, default_value = "text")]
+    pub format: Format,
+    /// Also time each layer of one forward at the first batch size.
+    #[arg(long)]
+    pub layers: bool,
+    /// Side of the square f32 matmul that measures the sgemm peak.
+    #[arg(long, default_value_t = 2048)]
+    pub sgemm_size: usize,
+    /// Write random weights (BatchNorm statistics randomised too, so parity
+    /// checks exercise them) to FILE as safetensors and exit.
+    #[arg(long, value_name = "FILE")]
+    pub save_weights: Option<PathBuf>,
+}
+
+pub fn run(c: BenchCommand) -> Result<()> {
+    match c {
+        BenchCommand::Forward(a) => forward(a),
+    }
+}
+
+fn spec_of(a: &BenchForwardArgs) -> Result<ModelSpec> {
+    let mut spec = a.model.resolve()?.spec();
+    if let Some(s) = a.size {
+        if a.model.input_size.is_some_and(|i| i != s) {
+            return Err(Error::invalid("--size and --input-size disagree"));
+        }
+        spec.input_size = s;
+        spec.validate()?;
+    }
+    Ok(spec)
+}
+
+fn forward(a: BenchForwardArgs) -> Result<()> {
+    let spec = spec_of(&a)?;
+    let dev = Device::Cpu;
+    if let Some(path) = &a.save_weights {
+        let (varmap, _) = weights::build_random(&spec, &dev)?;
+        randomize_batch_norm(&varmap)?;
+        weights::save_varmap(&varmap, path)?;
+        eprintln!("wrote random {} weights to {}", spec.id(), path.display());
+        return Ok(());
+    }
+    let batches = bench::parse_batches(&a.batch)?;
+    let plan = RunPlan {
+        warmup: a.warmup,
+        runs: a.runs,
+    };
+    plan.validate()?;
+    if a.sgemm_size == 0 {
+        return Err(Error::invalid("--sgemm-size must be at least 1"));
+    }
+    let net = match &a.model.weights {
+        Some(w) => weights::load_network(&spec, w, &dev)?,
+        None => weights::build_random(&spec, &dev)?.1,
+    };
+    let threads = super::threads();
+    eprintln!(
+        "bench {} at {}x{}, batches {batches:?}, {threads} threads, {} warm-up + {} runs",
+        spec.id(),
+        spec.input_size,
+        spec.input_size,
+        a.warmup,
+        a.runs
+    );
+    let sgemm = bench::sgemm_peak_gflops(a.sgemm_size, 3, &dev)?;
+    let results = bench::bench_forward(net.as_ref(), &spec, &batches, threads, plan, &dev)?;
+    let nn_plan = RunPlan {
+        warmup: 1,
+        runs: a.runs.max(5),
+    };
+    let mut non_network = bench::non_network_costs(&spec, nn_plan, &dev)?;
+    if spec.arch == Arch::McfgNet {
+        let r = results.iter().find(|r| r.batch == 1).unwrap_or(&results[0]);
+        non_network.relate_to(r.ms_per_frame_median);
+    }
+    let layers = if a.layers {
+        Some(bench::layer_timings(
+            net.as_ref(),
+            &spec,
+            batches[0],
+            a.runs,
+            &dev,
+        )?)
+    } else {
+        None
+    };
+    let report = BenchReport {
+        results,
+        sgemm_peak_gflops: sgemm,
+        non_network,
+        layers,
+    };
+    match a.format {
+        Format::Json => println!(
+            "{}",
+            serde_json::to_string_pretty(&report).expect("serialisable")
+        ),
+        Format::Text => print_text(&report, a.sgemm_size),
+    }
+    Ok(())
+}
+
+fn print_text(r: &BenchReport, sgemm_size: usize) {
+    println!(
+        "{:<28} {:>5} {:>7} {:>12} {:>10} {:>10} {:>9} {:>7}",
+        "model", "batch", "threads", "ms/frame med", "min", "max", "GFLOP/s", "% peak"
+    );
+    for x in &r.results {
+        println!(
+            "{:<28} {:>5} {:>7} {:>12.2} {:>10.2} {:>10.2} {:>9.1} {:>7.1}",
+            x.model,
+            x.batch,
+            x.threads,
+            x.ms_per_frame_median,
+            x.ms_per_frame_min,
+            x.ms_per_frame_max,
+            x.gflops,
+            100.0 * x.gflops / r.sgemm_peak_gflops
+        );
+    }
+    println!(
+        "sgemm peak {:.1} GFLOP/s ({sgemm_size}^3 f32 matmul, best of 3)",
+        r.sgemm_peak_gflops
+    );
+    let n = &r.non_network;
+    let share = n
+        .percent_of_mcfg_forward
+        .map(|p| format!(", {p:.2} % of the MCFG-Net forward"))
+        .unwrap_or_default();
+    println!(
+        "non-network per {} frame -> {}: decode PNG {:.2} ms, decode TIFF {:.2} ms, \
+         preprocess {:.2} ms, postprocess {:.2} ms, total {:.2} ms{share}",
+        n.frame,
+        n.network_input,
+        n.decode_rgb_png_ms,
+        n.decode_depth_tiff_ms,
+        n.preprocess_ms,
+        n.postprocess_ms,
+        n.total_ms
+    );
+    if let Some(rows) = &r.layers {
+        print!("{}", format_table(rows));
+    }
+}
+
+/// Give every BatchNorm non-trivial statistics and affine parameters: fresh
+/// ones (mean 0, var 1, weight 1, bias 0) would make a parity check blind to
+/// how a port reads them.
+fn randomize_batch_norm(varmap: &VarMap) -> Result<()> {
+    let data = varmap.data().lock().expect("varmap lock poisoned");
+    let prefixes: Vec<String> = data
+        .keys()
+        .filter_map(|k| k.strip_suffix(".running_mean").map(str::to_string))
+        .collect();
+    for (i, p) in prefixes.iter().enumerate() {
+        let seed = 1000 + 4 * i as u64;
+        let set = |name: String, f: &dyn Fn(f32) -> f32, seed: u64| -> Result<()> {
+            if let Some(var) = data.get(&name) {
+                let n = var.elem_count();
+                let vals: Vec<f32> = bench::pseudo_random(n, seed).into_iter().map(f).collect();
+                var.set(&Tensor::from_vec(vals, var.shape(), var.device())?.to_dtype(DType::F32)?)?;
+            }
+            Ok(())
+        };
+        set(format!("{p}.running_mean"), &|v| 0.1 * v, seed)?;
+        set(format!("{p}.running_var"), &|v| 1.0 + 0.5 * v, seed + 1)?;
+        set(format!("{p}.weight"), &|v| 1.0 + 0.2 * v, seed + 2)?;
+        set(format!("{p}.bias"), &|v| 0.1 * v, seed + 3)?;
+    }
+    Ok(())
+}
