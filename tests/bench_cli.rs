@@ -161,3 +161,15 @@ fn threads_from_env_reach_the_report() {
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["results"][0]["threads"], 1);
 }
+
+#[test]
+fn serve_config_threads_key_parses_and_is_range_checked() {
+    use graspd::config::Config;
+    let ok = Config::from_toml_str("[server]\nthreads = 2\n").unwrap();
+    assert_eq!(ok.server.threads, 2);
+    ok.validate().unwrap();
+    assert_eq!(Config::default().server.threads, 0, "0 = every core");
+    let bad = Config::from_toml_str("[server]\nthreads = 5000\n").unwrap();
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("server.threads"), "{err}");
+}

@@ -22,6 +22,7 @@ Needs: pip install torch onnx onnxruntime onnxscript safetensors numpy
 """
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -291,6 +292,12 @@ def time_fn(fn, warmup, runs):
 
 
 def export_onnx(net, x, path):
+    # The exporter reports progress on stdout, which carries our JSON.
+    with contextlib.redirect_stdout(sys.stderr):
+        _export_onnx(net, x, path)
+
+
+def _export_onnx(net, x, path):
     torch = _torch()
     try:
         torch.onnx.export(net, (x,), path, input_names=["x"], output_names=list(OUTPUTS),

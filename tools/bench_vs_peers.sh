@@ -7,12 +7,14 @@
 #
 #   tools/bench_vs_peers.sh [--threads 2] [--rounds 2] [--runs 5] [--warmup 1]
 #                           [--batches 1,8] [--models mcfg,grc16,grc32] [--no-build]
-#                           [--keep DIR]
+#                           [--graspd BIN] [--keep DIR]
+#
+# --graspd BIN runs that binary instead of building (implies --no-build).
 #
 # Needs: cargo, python3 with torch, onnx, onnxruntime, onnxscript, safetensors, numpy.
 set -euo pipefail
 
-THREADS=2 ROUNDS=2 RUNS=5 WARMUP=1 BATCHES=1,8 MODELS=mcfg,grc16,grc32 BUILD=1 KEEP=
+THREADS=2 ROUNDS=2 RUNS=5 WARMUP=1 BATCHES=1,8 MODELS=mcfg,grc16,grc32 BUILD=1 KEEP= BIN=
 while [ $# -gt 0 ]; do
   case "$1" in
     --threads) THREADS=$2; shift 2 ;;
@@ -23,7 +25,8 @@ while [ $# -gt 0 ]; do
     --models) MODELS=$2; shift 2 ;;
     --no-build) BUILD=0; shift ;;
     --keep) KEEP=$2; shift 2 ;;
-    -h|--help) sed -n 2,13p "$0"; exit 0 ;;
+    --graspd) BIN=$2; BUILD=0; shift 2 ;;
+    -h|--help) sed -n 2,15p "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -36,7 +39,7 @@ fi
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
 if [ -n "$KEEP" ]; then mkdir -p "$KEEP"; WORK=$(cd "$KEEP" && pwd); else WORK=$(mktemp -d); fi
 # A private copy: a shared target dir may be rebuilt under us by another build.
-cp "$TARGET/release/graspd" "$WORK/graspd"
+cp "${BIN:-$TARGET/release/graspd}" "$WORK/graspd"
 G="$WORK/graspd"
 PY="python3 $ROOT/tools/bench_torch.py"
 LOG="$WORK/stderr.log"
@@ -80,9 +83,11 @@ for m in "${MODEL_LIST[@]}"; do
     done
   done
 done
-echo "# per-layer timings of MCFG-Net" >&2
-"$G" bench forward --model mcfg-net --variant full --weights "$WORK/mcfg.safetensors" --batch 1 \
-  --runs 3 --warmup 1 --threads "$THREADS" --layers > "$WORK/layers_mcfg.txt" 2>>"$LOG" || true
+if [ -f "$WORK/mcfg.safetensors" ]; then
+  echo "# per-layer timings of MCFG-Net" >&2
+  "$G" bench forward --model mcfg-net --variant full --weights "$WORK/mcfg.safetensors" --batch 1 \
+    --runs 3 --warmup 1 --threads "$THREADS" --layers > "$WORK/layers_mcfg.txt" 2>>"$LOG"
+fi
 
 python3 - "$WORK" "$THREADS" <<'EOF'
 import glob, json, os, statistics, sys
