@@ -295,3 +295,23 @@ fn cli_train_end_to_end() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn micro_batches_sum_to_the_whole_batch() {
+    // GG-CNN2 has no BatchNorm, so slicing the batch changes only the order of
+    // floating-point sums.
+    let data = source(8, 40, 40, Pipeline::Cornell);
+    let run = |micro: Option<usize>, name: &str| {
+        let out = common::temp_dir("train", name);
+        let mut cfg = config(small_spec(Arch::Ggcnn2, 32), &out);
+        cfg.epochs = 1;
+        cfg.micro_batch = micro;
+        let s = train(&cfg, &data, &Device::Cpu).unwrap();
+        (weights(&out.join("last.safetensors")), s.history[0].loss)
+    };
+    let ((a, la), (b, lb)) = (run(None, "micro-none"), run(Some(3), "micro-3"));
+    let d = max_diff(&a, &b);
+    println!("micro-batch 3 vs whole batch 4: weights max diff {d:e}, loss {la} vs {lb}");
+    assert!(d < 1e-5, "{d}");
+    assert!((la - lb).abs() < 1e-6);
+}

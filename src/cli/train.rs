@@ -46,6 +46,10 @@ pub struct TrainArgs {
     /// Continue the run in this directory from its last checkpoint.
     #[arg(long, value_name = "DIR")]
     pub resume: Option<PathBuf>,
+    /// Run each batch in slices of N frames with summed gradients (less memory;
+    /// BatchNorm sees N frames at a time). Default: the whole batch.
+    #[arg(long, value_name = "N")]
+    pub micro_batch: Option<usize>,
     /// At most this many optimizer steps per epoch (quick runs).
     #[arg(long)]
     pub max_steps: Option<usize>,
@@ -98,6 +102,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     cfg.seed = a.seed;
     cfg.split = split;
     cfg.augment = !a.no_augment;
+    cfg.micro_batch = a.micro_batch;
     cfg.max_steps = a.max_steps;
     cfg.limit = a.limit;
     cfg.resume = a.resume.is_some();

@@ -105,6 +105,21 @@ impl Adam {
         Ok(())
     }
 
+    /// Add `more` into `acc` for every optimised variable (gradient accumulation).
+    pub fn accumulate(&self, acc: &mut GradStore, more: &GradStore) -> Result<()> {
+        for s in &self.slots {
+            let t = s.var.as_tensor();
+            if let Some(g) = more.get(t) {
+                let sum = match acc.get(t) {
+                    Some(a) => (a + g)?,
+                    None => g.clone(),
+                };
+                acc.insert(t, sum);
+            }
+        }
+        Ok(())
+    }
+
     /// Moments as tensors named `m.<param>` / `v.<param>` (for safetensors).
     pub fn state_tensors(&self) -> HashMap<String, Tensor> {
         let mut out = HashMap::new();

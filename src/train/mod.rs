@@ -118,6 +118,9 @@ pub struct TrainConfig {
     pub split: SplitKind,
     /// Random rotation and zoom of Cornell-style frames while training.
     pub augment: bool,
+    /// Run each batch in slices of this many frames, summing their gradients
+    /// (less memory; `None` = the whole batch at once, the paper's recipe).
+    pub micro_batch: Option<usize>,
     /// Stop each epoch after this many optimizer steps (quick runs).
     pub max_steps: Option<usize>,
     /// Use only the first N frames of each dataset (quick runs).
@@ -147,6 +150,7 @@ impl TrainConfig {
                 seed: crate::data::split::DEFAULT_SEED,
             },
             augment: true,
+            micro_batch: None,
             max_steps: None,
             limit: None,
             out,

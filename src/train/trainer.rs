@@ -226,14 +226,8 @@ fn run_epochs(
                 let batch = rx
                     .recv()
                     .map_err(|_| Error::invalid("batch preparation thread stopped"))??;
-                let parts = train_step(
-                    net,
-                    adam,
-                    &batch,
-                    spec.in_channels(),
-                    spec.input_size,
-                    device,
-                )?;
+                let micro = cfg.micro_batch.unwrap_or(cfg.batch_size);
+                let parts = train_step(net, adam, &batch, spec, micro, device)?;
                 for (s, p) in sums.iter_mut().zip(parts) {
                     *s += p;
                 }
@@ -304,28 +298,56 @@ fn run_epochs(
 }
 
 /// Forward, the four smooth-L1 terms, backward, Adam step; returns the terms.
+///
+/// With `micro < b.n` the batch runs in slices of `micro` frames whose gradients
+/// are summed, each weighted by its share of the batch, before the one Adam step:
+/// the same mean loss with a fraction of the activation memory (BatchNorm then
+/// normalises over each slice instead of the whole batch).
 fn train_step(
     net: &dyn GraspNet,
     adam: &mut Adam,
     b: &Batch,
-    channels: usize,
-    size: usize,
+    spec: &crate::model::ModelSpec,
+    micro: usize,
     device: &Device,
 ) -> Result<[f64; 4]> {
-    let x = Tensor::from_slice(&b.input, (b.n, channels, size, size), device)?;
-    let out = net.forward_t(&x, true)?;
-    let preds = [&out.pos, &out.cos, &out.sin, &out.width];
-    let mut terms = Vec::with_capacity(4);
-    for (p, t) in preds.iter().zip(&b.maps) {
-        let t = Tensor::from_slice(t, (b.n, 1, size, size), device)?;
-        terms.push(smooth_l1(p, &t)?);
-    }
-    let loss = (((&terms[0] + &terms[1])? + &terms[2])? + &terms[3])?;
-    let grads = loss.backward()?;
-    adam.step(&grads)?;
+    let (channels, size) = (spec.in_channels(), spec.input_size);
+    let plane = size * size;
+    let micro = micro.clamp(1, b.n);
+    let mut acc: Option<candle_core::backprop::GradStore> = None;
     let mut vals = [0f64; 4];
-    for (v, t) in vals.iter_mut().zip(&terms) {
-        *v = t.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+    for lo in (0..b.n).step_by(micro) {
+        let n = micro.min(b.n - lo);
+        let share = n as f64 / b.n as f64;
+        let input = &b.input[lo * channels * plane..(lo + n) * channels * plane];
+        let x = Tensor::from_slice(input, (n, channels, size, size), device)?;
+        let out = net.forward_t(&x, true)?;
+        let preds = [&out.pos, &out.cos, &out.sin, &out.width];
+        let mut terms = Vec::with_capacity(4);
+        for (p, t) in preds.iter().zip(&b.maps) {
+            let t =
+                Tensor::from_slice(&t[lo * plane..(lo + n) * plane], (n, 1, size, size), device)?;
+            terms.push(smooth_l1(p, &t)?);
+        }
+        let loss = (((&terms[0] + &terms[1])? + &terms[2])? + &terms[3])?;
+        let grads = if n == b.n {
+            loss.backward()?
+        } else {
+            (loss * share)?.backward()?
+        };
+        acc = Some(match acc {
+            None => grads,
+            Some(mut a) => {
+                adam.accumulate(&mut a, &grads)?;
+                a
+            }
+        });
+        for (v, t) in vals.iter_mut().zip(&terms) {
+            *v += share * t.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        }
+    }
+    if let Some(g) = acc {
+        adam.step(&g)?;
     }
     Ok(vals)
 }
