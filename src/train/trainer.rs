@@ -431,20 +431,8 @@ fn validate(
     Ok(correct as f64 / items.len() as f64)
 }
 
+/// The reference rectangle metric ([`crate::eval::match_grasps`], top 1).
 fn matches_any(g: &PixelGrasp, gts: &[GraspRect]) -> bool {
-    use std::f64::consts::{FRAC_PI_2, PI};
-    gts.iter().any(|r| {
-        let [x, y] = r.center();
-        let gt = PixelGrasp {
-            center_x: x,
-            center_y: y,
-            angle_rad: r.angle(),
-            opening_px: r.length(),
-            jaw_px: r.width(),
-            quality: 1.0,
-        };
-        let d = ((g.angle_rad as f64 - gt.angle_rad as f64 + FRAC_PI_2).rem_euclid(PI) - FRAC_PI_2)
-            .abs();
-        d <= PI / 6.0 && g.iou(&gt) > 0.25
-    })
+    let pred = GraspRect::from_center(g.center_x, g.center_y, g.angle_rad, g.opening_px, g.jaw_px);
+    crate::eval::match_grasps(&[pred], gts, 1).success
 }
