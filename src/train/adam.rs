@@ -205,12 +205,12 @@ mod tests {
             assert!((*g as f64 - w).abs() < 1e-5, "{got:?} vs {want:?}");
         }
         let torch = [
-            0.7015863060951233f32,
+            0.7015863060951233f64,
             -1.7006233930587769,
             0.2048712521791458,
         ];
         for (g, w) in got.iter().zip(torch) {
-            assert!((g - w).abs() < 1e-6, "{got:?} vs torch {torch:?}");
+            assert!((*g as f64 - w).abs() < 1e-6, "{got:?} vs torch {torch:?}");
         }
         assert_eq!(opt.step_count(), 3);
         assert_eq!(opt.state_tensors().len(), 2);

@@ -316,7 +316,7 @@ mod tests {
                 - std::f32::consts::FRAC_PI_2;
             let got = rects[0].angle();
             assert!(
-                (got - want).abs() < 1e-5 || (got - want).abs() > 3.14,
+                (got - want).abs() < 1e-5 || (got - want).abs() > std::f32::consts::PI - 1e-3,
                 "k {k}: {got}"
             );
         }
