@@ -105,6 +105,21 @@ impl Adam {
         Ok(())
     }
 
+    /// Add `more` into `acc` for every optimised variable (gradient accumulation).
+    pub fn accumulate(&self, acc: &mut GradStore, more: &GradStore) -> Result<()> {
+        for s in &self.slots {
+            let t = s.var.as_tensor();
+            if let Some(g) = more.get(t) {
+                let sum = match acc.get(t) {
+                    Some(a) => (a + g)?,
+                    None => g.clone(),
+                };
+                acc.insert(t, sum);
+            }
+        }
+        Ok(())
+    }
+
     /// Moments as tensors named `m.<param>` / `v.<param>` (for safetensors).
     pub fn state_tensors(&self) -> HashMap<String, Tensor> {
         let mut out = HashMap::new();
@@ -190,12 +205,12 @@ mod tests {
             assert!((*g as f64 - w).abs() < 1e-5, "{got:?} vs {want:?}");
         }
         let torch = [
-            0.7015863060951233f32,
+            0.7015863060951233f64,
             -1.7006233930587769,
             0.2048712521791458,
         ];
         for (g, w) in got.iter().zip(torch) {
-            assert!((g - w).abs() < 1e-6, "{got:?} vs torch {torch:?}");
+            assert!((*g as f64 - w).abs() < 1e-6, "{got:?} vs torch {torch:?}");
         }
         assert_eq!(opt.step_count(), 3);
         assert_eq!(opt.state_tensors().len(), 2);
