@@ -9,6 +9,8 @@
 //! the grid width are wrap-around garbage that the epilogue never reads.
 
 use gemm::Parallelism;
+
+use super::micro;
 use rayon::prelude::*;
 use std::cell::RefCell;
 
@@ -164,7 +166,10 @@ pub(crate) struct Packed {
     pub kc: usize,
     pub kh: usize,
     pub kw: usize,
+    /// GEMM layout (machines without AVX-512).
     pub data: Vec<f32>,
+    /// Tile-kernel layout (see [`super::micro::pack`]), where AVX-512 is there.
+    pub micro: Option<Vec<f32>>,
 }
 
 impl Packed {
@@ -176,6 +181,18 @@ impl Packed {
         kw: usize,
         get: impl Fn(usize, usize, usize, usize) -> f32,
     ) -> Packed {
+        // The tile kernel reads each channel's rows in place: with many
+        // channels and few taps per row the GEMM's packed panels win.
+        if micro::available() && kc <= 64 {
+            return Packed {
+                m,
+                kc,
+                kh,
+                kw,
+                data: Vec::new(),
+                micro: Some(micro::pack(m, kc, kh, kw, &get)),
+            };
+        }
         let mut data = vec![0f32; kh * kw * m * kc];
         for a in 0..kh {
             for b in 0..kw {
@@ -193,6 +210,7 @@ impl Packed {
             kh,
             kw,
             data,
+            micro: None,
         }
     }
 }
@@ -219,6 +237,36 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
         let cols = rows * wp;
         with_scratch(m * cols, |z| {
             let img = &xp[n * kc * plane..];
+            #[cfg(target_arch = "x86_64")]
+            if let Some(mw) = &w.micro {
+                let walk = micro::Walk {
+                    kc,
+                    kh: g.kh,
+                    kw: g.kw,
+                    dh: g.dh,
+                    dw: g.dw,
+                    plane,
+                    wp,
+                };
+                let blk = g.kh * kc * g.kw * micro::MR;
+                for (bi, m0) in (0..m).step_by(micro::MR).enumerate() {
+                    // SAFETY: `micro` is only packed where AVX-512F was detected;
+                    // the band's reads stay inside the padded buffer (see `padded`).
+                    unsafe {
+                        micro::band(
+                            &walk,
+                            mw[bi * blk..].as_ptr(),
+                            (m - m0).min(micro::MR),
+                            img[gy0 * wp..].as_ptr(),
+                            cols,
+                            z[m0 * cols..].as_mut_ptr(),
+                            cols,
+                        )
+                    }
+                }
+                epi.apply(n, gy0, rows, z, cols, wp);
+                return;
+            }
             for a in 0..g.kh {
                 for b in 0..g.kw {
                     let tap = a * g.kw + b;

@@ -15,6 +15,7 @@ pub mod conv;
 mod depthwise;
 pub mod eltwise;
 mod engine;
+mod micro;
 mod ops;
 
 use std::sync::{Arc, OnceLock};
