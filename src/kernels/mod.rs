@@ -35,9 +35,11 @@ pub fn num_threads() -> usize {
 /// in the environment turns them off (candle's own ops everywhere), for comparisons.
 pub fn serves(ts: &[&Tensor]) -> bool {
     static STOCK: OnceLock<bool> = OnceLock::new();
-    let stock =
-        *STOCK.get_or_init(|| std::env::var("GRASPD_KERNELS").is_ok_and(|v| v == "stock"));
-    !stock && ts.iter().all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
+    let stock = *STOCK.get_or_init(|| std::env::var("GRASPD_KERNELS").is_ok_and(|v| v == "stock"));
+    !stock
+        && ts
+            .iter()
+            .all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
 }
 
 fn contiguous(t: &Tensor) -> Result<Tensor> {
