@@ -25,7 +25,7 @@ pub mod render;
 pub mod server;
 pub mod service;
 pub mod shared;
-pub mod train;
 pub mod synth;
+pub mod train;
 
 pub use error::{Error, Result};

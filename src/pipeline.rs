@@ -70,7 +70,18 @@ impl Detector {
         weights_path: &Path,
         device: Device,
     ) -> Result<Detector> {
-        let net = weights::load_network(&spec, weights_path, &device)?;
+        let source = weights::WeightsSource::File(weights_path.to_path_buf());
+        Detector::load_source(spec, card, &source, device)
+    }
+
+    /// [`Detector::load`] from a file or the embedded default model.
+    pub fn load_source(
+        spec: ModelSpec,
+        card: ModelCard,
+        source: &weights::WeightsSource,
+        device: Device,
+    ) -> Result<Detector> {
+        let net = weights::load_source(&spec, source, &device)?;
         Ok(Detector {
             spec,
             card,

@@ -350,3 +350,42 @@ fn detect_synthetic_realsense_frame_with_png16_depth() {
     }
     std::fs::remove_dir_all(&tmp).ok();
 }
+
+#[test]
+fn detect_without_weights_uses_the_embedded_default_model() {
+    // A frame of the project's own synthetic scenes, so this runs without ../shared.
+    let dir = std::env::temp_dir().join(format!("graspd-cli-embedded-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let made = graspd(&[
+        "synth",
+        "--out",
+        &s(&dir),
+        "--count",
+        "1",
+        "--seed",
+        "3",
+        "--size",
+        "320x240",
+    ]);
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let rgb = s(&dir.join("01/pcds3_00000r.png"));
+    let depth = s(&dir.join("01/pcds3_00000d.tiff"));
+
+    let j = stdout_json(&graspd(&[
+        "detect", "--rgb", &rgb, "--depth", &depth, "--format", "json",
+    ]));
+    let id = j["model"]["id"].as_str().unwrap();
+    assert!(id.starts_with("mcfg-net"), "{id}");
+    assert!(j["grasps"].is_array(), "{j}");
+
+    // Only MCFG-Net (full, RGB-D) is embedded: another network needs its file.
+    let other = graspd(&["detect", "--model", "ggcnn2", "--depth", &depth]);
+    assert_eq!(other.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&other.stderr);
+    assert!(err.contains("--weights is required for ggcnn2"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -291,3 +291,52 @@ async fn concurrent_requests_over_both_transports_batch_with_identical_results()
     println!("largest gRPC batch {biggest}; {batches} batches for 9 frames");
     srv.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn embedded_default_model_serves_without_a_weights_file() {
+    let Some(shared) = graspd::shared::shared_dir_or_skip("server_embedded") else {
+        return;
+    };
+    let mut cfg = graspd::config::Config::default();
+    assert!(
+        cfg.model.weights.is_none(),
+        "the default config names no file"
+    );
+    cfg.cameras.dir = camera_dir("embedded");
+    // One batch size to warm up: MCFG-Net is the costliest network here.
+    cfg.batching.max_batch_size = 1;
+    cfg.limits.default_deadline_ms = 30_000;
+    let srv = Server::start(cfg).await;
+
+    let info = get(srv.http, "/v1/model").await.unwrap().json();
+    assert_eq!(info["weights"], graspd::model::embedded::NAME, "{info}");
+    assert_eq!(info["weights_sha256"], graspd::model::embedded::sha256());
+    assert_eq!(info["parameters"], 3_149_306, "MCFG-Net full RGB-D");
+
+    let rgb = std::fs::read(shared.join("data/cornell/01/pcd0100r.png")).unwrap();
+    let tiff = depth(&shared, 100);
+    let mut req = grpc_request(&tiff, "cornell");
+    req.rgb = Some(pb::Image {
+        data: rgb.clone(),
+        ..Default::default()
+    });
+    let g = srv.client().await.detect(req).await.unwrap().into_inner();
+    assert!(g.model_id.starts_with("mcfg-net"), "{}", g.model_id);
+
+    let (ctype, body) = multipart(
+        &[("rgb", &rgb), ("depth", &tiff)],
+        &[("camera_id", "cornell"), ("top_k", "5")],
+    );
+    let m = http(
+        srv.http,
+        "POST",
+        "/v1/detect",
+        &[("Content-Type", &ctype)],
+        &body,
+    )
+    .await
+    .unwrap();
+    assert_eq!(m.status, 200, "{}", String::from_utf8_lossy(&m.body));
+    assert_same(&http_grasps(&m.json()), &grpc_grasps(&g));
+    srv.stop().await;
+}

@@ -347,14 +347,17 @@ fn serve_cli_starts_answers_and_exits_zero_on_sigterm() {
             "127.0.0.1:0",
             "--grpc-addr",
             "127.0.0.1:0",
+            "--model",
+            "ggcnn2",
         ])
         .env_remove("GRASPD_MODEL_WEIGHTS")
         .output()
         .unwrap();
+    // The embedded default is MCFG-Net; another architecture needs its file.
     assert_eq!(no_weights.status.code(), Some(2));
     let err = String::from_utf8_lossy(&no_weights.stderr);
     assert!(
-        err.contains("no embedded default model in this build"),
+        err.contains("model.weights (--weights) is required for ggcnn2"),
         "{err}"
     );
 

@@ -61,7 +61,7 @@ pub enum GeometryArg {
 pub fn run(a: DetectArgs) -> Result<()> {
     let card = a.model.resolve()?;
     let spec = card.spec();
-    let weights = a.model.weights_or_err()?;
+    let weights = a.model.weights_source()?;
     let camera = a.camera.as_deref().map(CameraProfile::load).transpose()?;
     let depth_scale = a
         .depth_scale
@@ -91,7 +91,7 @@ pub fn run(a: DetectArgs) -> Result<()> {
         GeometryArg::Roi => parse_roi(a.roi.as_deref())?,
     };
 
-    let detector = Detector::load(spec.clone(), card.clone(), weights, Device::Cpu)?;
+    let detector = Detector::load_source(spec.clone(), card.clone(), &weights, Device::Cpu)?;
     let mut post = detector.default_post_config();
     post.top_k = a.top_k;
     post.min_quality = a.min_quality;

@@ -43,7 +43,7 @@ pub struct EvalArgs {
 pub fn run(a: EvalArgs) -> Result<()> {
     let card = a.model.resolve()?;
     let spec = card.spec();
-    let weights = a.model.weights_or_err()?;
+    let weights = a.model.weights_source()?;
     let ds_spec: DatasetSpec = a.dataset.parse()?;
     let protocol: Protocol = a.protocol.parse()?;
     let split_kind: SplitKind = a.split.parse()?;
@@ -55,7 +55,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if let Some(dir) = &a.save_failures {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    let detector = Detector::load(spec.clone(), card.clone(), weights, Device::Cpu)?;
+    let detector = Detector::load_source(spec.clone(), card.clone(), &weights, Device::Cpu)?;
     let cfg = EvalConfig {
         protocol,
         top_k: a.top_k,

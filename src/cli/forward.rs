@@ -29,7 +29,7 @@ pub struct ForwardArgs {
 pub fn run(a: ForwardArgs) -> Result<()> {
     let card = a.model.resolve()?;
     let spec = card.spec();
-    let net = weights::load_network(&spec, a.model.weights_or_err()?, &Device::Cpu)?;
+    let net = weights::load_source(&spec, &a.model.weights_source()?, &Device::Cpu)?;
     if !a.input.is_file() {
         return Err(Error::io(
             &a.input,

@@ -10,8 +10,8 @@ mod load;
 mod model_args;
 mod model_info;
 mod serve;
-mod train;
 mod synth;
+mod train;
 
 use std::process::ExitCode;
 use std::sync::OnceLock;

@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use clap::Args;
 
 use crate::error::{Error, Result};
-use crate::model::{Arch, McfgVariant, Modality, ModelCard, ModelSpec};
+use crate::model::weights::WeightsSource;
+use crate::model::{embedded, Arch, McfgVariant, Modality, ModelCard, ModelSpec};
 
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
@@ -53,6 +54,7 @@ impl ModelArgs {
                 }
                 ModelCard::for_weights(arch, w)?
             }
+            None if self.selects_embedded()? => embedded::card()?,
             None => ModelCard::from_spec(&ModelSpec::preset(arch)),
         };
         if let Some(v) = &self.variant {
@@ -80,12 +82,29 @@ impl ModelArgs {
         Ok(card)
     }
 
-    pub fn weights_or_err(&self) -> Result<&PathBuf> {
-        self.weights.as_ref().ok_or_else(|| {
-            Error::invalid(format!(
-                "--weights is required for {} (no embedded default weights for it in this build)",
-                self.model.as_deref().unwrap_or("mcfg-net")
-            ))
-        })
+    /// `--weights`, else the embedded default model when the flags select it.
+    pub fn weights_source(&self) -> Result<WeightsSource> {
+        match &self.weights {
+            Some(w) => Ok(WeightsSource::File(w.clone())),
+            None if self.selects_embedded()? => Ok(WeightsSource::Embedded),
+            None => Err(embedded::needs_weights(&self.describe())),
+        }
+    }
+
+    fn selects_embedded(&self) -> Result<bool> {
+        let variant = self.variant.as_deref().map(str::parse).transpose()?;
+        let modality = self.modality.as_deref().map(str::parse).transpose()?;
+        Ok(embedded::serves(self.arch()?, variant, modality))
+    }
+
+    fn describe(&self) -> String {
+        let mut s = self.model.clone().unwrap_or_else(|| "mcfg-net".into());
+        if let Some(v) = &self.variant {
+            s.push_str(&format!(" variant {v}"));
+        }
+        if let Some(m) = &self.modality {
+            s.push_str(&format!(" modality {m}"));
+        }
+        s
     }
 }

@@ -82,12 +82,16 @@ impl ModelCard {
 
     pub fn load_toml(path: &Path) -> Result<ModelCard> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        ModelCard::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parse a card; `origin` names it in errors (a path, or the embedded model).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<ModelCard> {
         let card: ModelCard =
-            toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+            toml::from_str(text).map_err(|e| Error::Config(format!("{origin}: {e}")))?;
         if card.channels != card.modality.channels() {
             return Err(Error::Config(format!(
-                "{}: channels = {} but modality {} has {}",
-                path.display(),
+                "{origin}: channels = {} but modality {} has {}",
                 card.channels,
                 card.modality,
                 card.modality.channels()

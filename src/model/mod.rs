@@ -5,6 +5,7 @@
 //! Post-processing is deliberately absent here: see [`crate::postprocess`].
 
 pub mod card;
+pub mod embedded;
 pub mod ggcnn;
 pub mod ggcnn2;
 pub mod grconvnet;

@@ -3,7 +3,7 @@
 //! on it.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -72,12 +72,46 @@ pub fn first_mismatch(
         .map(|k| format!("the weights file has tensor '{k}' that the architecture does not use"))
 }
 
+/// Where a network's weights come from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WeightsSource {
+    /// A safetensors file.
+    File(PathBuf),
+    /// The default model compiled into the binary ([`super::embedded`]).
+    Embedded,
+}
+
+impl WeightsSource {
+    /// The path, or the embedded model's name (for logs and `GetModel`).
+    pub fn describe(&self) -> String {
+        match self {
+            WeightsSource::File(p) => p.display().to_string(),
+            WeightsSource::Embedded => super::embedded::NAME.to_string(),
+        }
+    }
+
+    /// Lower-case hex SHA-256 of the weights as loaded.
+    pub fn sha256(&self) -> Result<String> {
+        match self {
+            WeightsSource::File(p) => {
+                let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
+                Ok(super::embedded::hex_sha256(&bytes))
+            }
+            WeightsSource::Embedded => Ok(super::embedded::sha256()),
+        }
+    }
+}
+
 /// Read a safetensors file's tensor inventory and check its dtypes are float.
 pub fn file_inventory(path: &Path) -> Result<BTreeMap<String, Vec<usize>>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| {
-        Error::WeightsMismatch(format!("{}: not a safetensors file: {e}", path.display()))
-    })?;
+    bytes_inventory(&bytes, &path.display().to_string())
+}
+
+/// The inventory of safetensors bytes; `origin` names them in errors.
+fn bytes_inventory(bytes: &[u8], origin: &str) -> Result<BTreeMap<String, Vec<usize>>> {
+    let st = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| Error::WeightsMismatch(format!("{origin}: not a safetensors file: {e}")))?;
     let mut out = BTreeMap::new();
     for (name, view) in st.tensors() {
         use safetensors::Dtype;
@@ -87,8 +121,7 @@ pub fn file_inventory(path: &Path) -> Result<BTreeMap<String, Vec<usize>>> {
         ) && !name.ends_with("num_batches_tracked")
         {
             return Err(Error::WeightsMismatch(format!(
-                "{}: tensor '{name}' has dtype {:?}, expected a float type",
-                path.display(),
+                "{origin}: tensor '{name}' has dtype {:?}, expected a float type",
                 view.dtype()
             )));
         }
@@ -99,17 +132,45 @@ pub fn file_inventory(path: &Path) -> Result<BTreeMap<String, Vec<usize>>> {
 
 /// Check `path` against `spec` and build the network on its tensors.
 pub fn load_network(spec: &ModelSpec, path: &Path, device: &Device) -> Result<Box<dyn GraspNet>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    load_network_bytes(spec, &bytes, &path.display().to_string(), device)
+}
+
+/// [`load_network`] from a [`WeightsSource`].
+pub fn load_source(
+    spec: &ModelSpec,
+    source: &WeightsSource,
+    device: &Device,
+) -> Result<Box<dyn GraspNet>> {
+    match source {
+        WeightsSource::File(p) => load_network(spec, p, device),
+        WeightsSource::Embedded => load_network_bytes(
+            spec,
+            super::embedded::weights(),
+            super::embedded::NAME,
+            device,
+        ),
+    }
+}
+
+/// Check safetensors bytes against `spec` (names and shapes, first mismatch
+/// named) and build the network on them.
+pub fn load_network_bytes(
+    spec: &ModelSpec,
+    bytes: &[u8],
+    origin: &str,
+    device: &Device,
+) -> Result<Box<dyn GraspNet>> {
     spec.validate()?;
     let expected = expected_vars(spec)?;
-    let found = file_inventory(path)?;
+    let found = bytes_inventory(bytes, origin)?;
     if let Some(m) = first_mismatch(&expected, &found) {
         return Err(Error::WeightsMismatch(format!(
-            "{} as {}: {m}",
-            path.display(),
+            "{origin} as {}: {m}",
             spec.id()
         )));
     }
-    let tensors = candle_core::safetensors::load(path, device)?;
+    let tensors = candle_core::safetensors::load_buffer(bytes, device)?;
     let tensors = tensors
         .into_iter()
         .map(|(k, t)| Ok((k, t.to_dtype(DType::F32)?)))

@@ -19,7 +19,8 @@ use tokio::time::Duration;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::model::ModelCard;
+use crate::model::weights::WeightsSource;
+use crate::model::{embedded, ModelCard};
 use crate::pipeline::Detector;
 use crate::proto::v1::grasp_detector_server::GraspDetectorServer;
 use crate::service::{CameraRegistry, DetectService, ServiceLimits};
@@ -42,7 +43,7 @@ pub(crate) struct AppState {
     pub weights: String,
     /// Trainable parameters of the served network.
     pub parameters: u64,
-    /// Hex SHA-256 of the weights file as it was loaded; empty when embedded.
+    /// Hex SHA-256 of the weights as loaded (file or embedded bytes).
     pub weights_sha256: String,
     pub max_batch_size: usize,
     pub max_body_bytes: usize,
@@ -54,21 +55,37 @@ impl AppState {
     }
 }
 
-/// The model named by `config.model`, with its card (from beside the weights).
+/// Where `config.model` takes its weights from: the configured file, else the
+/// embedded default model when the configured architecture is the one it holds.
+pub fn weights_source(config: &Config) -> Result<WeightsSource> {
+    let m = &config.model;
+    match &m.weights {
+        Some(w) => {
+            if !w.is_file() {
+                return Err(Error::io(
+                    w,
+                    std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found"),
+                ));
+            }
+            Ok(WeightsSource::File(w.clone()))
+        }
+        None if embedded::serves(m.arch, m.variant, m.modality) => Ok(WeightsSource::Embedded),
+        None => Err(Error::Config(format!(
+            "model.weights (--weights) is required for {}: the embedded default model is MCFG-Net (full, RGB-D)",
+            m.arch
+        ))),
+    }
+}
+
+/// The model named by `config.model`, with its card (from beside the weights,
+/// or the embedded model's own).
 pub fn load_detector(config: &Config) -> Result<Detector> {
     let m = &config.model;
-    let weights = m.weights.as_ref().ok_or_else(|| {
-        Error::Config(
-            "no embedded default model in this build; set model.weights / --weights".into(),
-        )
-    })?;
-    if !weights.is_file() {
-        return Err(Error::io(
-            weights,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found"),
-        ));
-    }
-    let mut card = ModelCard::for_weights(m.arch, weights)?;
+    let source = weights_source(config)?;
+    let mut card = match &source {
+        WeightsSource::File(w) => ModelCard::for_weights(m.arch, w)?,
+        WeightsSource::Embedded => embedded::card()?,
+    };
     // Keys set in the config win over the card beside the weights.
     if let Some(v) = m.variant {
         card.variant = v;
@@ -88,24 +105,7 @@ pub fn load_detector(config: &Config) -> Result<Detector> {
     }
     let spec = card.spec();
     spec.validate()?;
-    Detector::load(spec, card, weights, Device::Cpu)
-}
-
-/// Lower-case hex SHA-256 of a file, streamed (weights can be large).
-pub fn sha256_file(path: &std::path::Path) -> Result<String> {
-    use sha2::Digest;
-    use std::io::Read;
-    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut h = sha2::Sha256::new();
-    let mut buf = vec![0u8; 1 << 16];
-    loop {
-        let n = f.read(&mut buf).map_err(|e| Error::io(path, e))?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Detector::load_source(spec, card, &source, Device::Cpu)
 }
 
 /// Serves until `shutdown` resolves, then drains and returns `Ok`.
@@ -117,10 +117,8 @@ pub async fn run(
     config.validate()?;
     let detector = load_detector(&config)?;
     let parameters = crate::model::weights::param_count(detector.spec())? as u64;
-    let weights_sha256 = match &config.model.weights {
-        Some(p) => sha256_file(p)?,
-        None => String::new(),
-    };
+    let source = weights_source(&config)?;
+    let weights_sha256 = source.sha256()?;
     let cameras = CameraRegistry::load(&config.cameras.dir)?;
     let svc = DetectService::start(
         detector,
@@ -131,12 +129,7 @@ pub async fn run(
     let state = AppState {
         svc: svc.clone(),
         draining: Arc::new(AtomicBool::new(false)),
-        weights: config
-            .model
-            .weights
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "embedded".into()),
+        weights: source.describe(),
         parameters,
         weights_sha256,
         max_batch_size: config.batching.max_batch_size,
