@@ -8,7 +8,7 @@
 # Usage: BIN=/path/to/release/graspd tools/serve_bench.sh OUTDIR
 set -euo pipefail
 BIN=${BIN:-target/release/graspd}
-SHARED=${GRASPD_SHARED:-/work/shared}
+SHARED=${GRASPD_SHARED:-../shared}
 OUT=${1:?output directory}
 N=${N:-120}
 REPS=${REPS:-3}
