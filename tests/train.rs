@@ -2,7 +2,6 @@
 //! seeds decide everything, every network trains, and `graspd train` runs end
 //! to end on a tiny Cornell-format directory.
 
-#[allow(dead_code)]
 mod common;
 
 use std::collections::HashMap;
