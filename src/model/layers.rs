@@ -172,31 +172,61 @@ impl Conv2d {
         act: Act,
         residual: Option<&Tensor>,
     ) -> Result<Tensor> {
-        let prep = if summary::recording() || self.spec.groups != 1 || !kernels::serves(&[x]) {
-            None
-        } else {
-            let mut src = vec![&self.weight];
-            src.extend(self.bias.as_ref());
-            src.extend(bn.map(|b| b.inner().running_mean()));
-            self.fused.get(&src, || {
-                let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
-                Prepared::conv(
-                    &self.weight,
-                    self.bias.as_ref(),
-                    self.params(),
-                    aff.as_ref(),
-                )
-            })?
-        };
-        match prep {
-            Some(p) => p.forward(x, act, residual),
-            None => {
-                let mut y = self.forward(x)?;
-                if let Some(bn) = bn {
-                    y = bn.forward_t(&y, false)?;
-                }
-                finish_unfused(y, act, residual)
+        let eligible = self.spec.groups == 1;
+        let (w, b, p) = (&self.weight, self.bias.as_ref(), self.params());
+        let pack = |aff: Option<&Affine>| Prepared::conv(w, b, p, aff);
+        let unfused = |x: &Tensor| self.forward(x);
+        fused_forward(
+            &self.fused,
+            eligible,
+            w,
+            b,
+            bn,
+            pack,
+            unfused,
+            x,
+            act,
+            residual,
+        )
+    }
+}
+
+/// The fused inference path both conv kinds share: fold BN into the packed
+/// weights once (cached while the weights are plain tensors) and run
+/// `act(bn(op(x))) + residual` in one pass; fall back to the unfused layers
+/// where the kernels do not apply or a layer table is being recorded.
+#[allow(clippy::too_many_arguments)]
+fn fused_forward(
+    cache: &PrepCache,
+    eligible: bool,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    bn: Option<&BatchNorm2d>,
+    pack: impl FnOnce(Option<&Affine>) -> Result<Option<Prepared>>,
+    unfused: impl FnOnce(&Tensor) -> Result<Tensor>,
+    x: &Tensor,
+    act: Act,
+    residual: Option<&Tensor>,
+) -> Result<Tensor> {
+    let prep = if summary::recording() || !eligible || !kernels::serves(&[x]) {
+        None
+    } else {
+        let mut src = vec![weight];
+        src.extend(bias);
+        src.extend(bn.map(|b| b.inner().running_mean()));
+        cache.get(&src, || {
+            let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
+            pack(aff.as_ref())
+        })?
+    };
+    match prep {
+        Some(p) => p.forward(x, act, residual),
+        None => {
+            let mut y = unfused(x)?;
+            if let Some(bn) = bn {
+                y = bn.forward_t(&y, false)?;
             }
+            finish_unfused(y, act, residual)
         }
     }
 }
@@ -385,32 +415,10 @@ impl ConvTranspose2d {
         act: Act,
         residual: Option<&Tensor>,
     ) -> Result<Tensor> {
-        let prep = if summary::recording() || !kernels::serves(&[x]) {
-            None
-        } else {
-            let mut src = vec![&self.weight];
-            src.extend(self.bias.as_ref());
-            src.extend(bn.map(|b| b.inner().running_mean()));
-            self.fused.get(&src, || {
-                let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
-                Prepared::conv_t(
-                    &self.weight,
-                    self.bias.as_ref(),
-                    self.params(),
-                    aff.as_ref(),
-                )
-            })?
-        };
-        match prep {
-            Some(p) => p.forward(x, act, residual),
-            None => {
-                let mut y = self.forward(x)?;
-                if let Some(bn) = bn {
-                    y = bn.forward_t(&y, false)?;
-                }
-                finish_unfused(y, act, residual)
-            }
-        }
+        let (w, b, p) = (&self.weight, self.bias.as_ref(), self.params());
+        let pack = |aff: Option<&Affine>| Prepared::conv_t(w, b, p, aff);
+        let unfused = |x: &Tensor| self.forward(x);
+        fused_forward(&self.fused, true, w, b, bn, pack, unfused, x, act, residual)
     }
 }
 
