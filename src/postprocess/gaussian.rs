@@ -45,24 +45,67 @@ pub fn gaussian_kernel1d(sigma: f64, radius: usize) -> Vec<f64> {
     phi.iter().map(|v| v / sum).collect()
 }
 
-/// Symmetric 1-D correlation with edge clamping over `n` samples spaced `stride`
-/// apart starting at `base`: scipy's `symmetric > 0` loop (centre tap first,
-/// then the pairs from the outermost inwards).
-fn correlate_line(src: &[f32], dst: &mut [f32], base: usize, n: usize, stride: usize, w: &[f64]) {
-    let r = w.len() / 2;
-    let at = |i: isize| -> f64 {
-        let k = i.clamp(0, n as isize - 1) as usize;
-        src[base + k * stride] as f64
+/// The 1-D pass along axis 0 (down the columns), all columns at once.
+///
+/// Each output pixel sees scipy's operation order for its `symmetric > 0` loop
+/// (centre tap first, then the pairs from the outermost inwards, in f64), so
+/// the result is bit-identical to filtering column by column; sweeping whole
+/// rows instead keeps memory access contiguous and lets the adds vectorise.
+fn correlate_columns(src: &[f32], h: usize, w: usize, wts: &[f64]) -> Vec<f32> {
+    let r = wts.len() / 2;
+    let row = |i: isize| {
+        let k = i.clamp(0, h as isize - 1) as usize;
+        &src[k * w..(k + 1) * w]
     };
-    for i in 0..n {
-        let ii = i as isize;
-        let mut acc = at(ii) * w[r];
-        for j in (1..=r).rev() {
-            let j = j as isize;
-            acc += (at(ii - j) + at(ii + j)) * w[r - j as usize];
+    let mut out = vec![0.0f32; h * w];
+    let mut acc = vec![0.0f64; w];
+    for (i, out_row) in out.chunks_exact_mut(w).enumerate() {
+        let i = i as isize;
+        for (a, &v) in acc.iter_mut().zip(row(i)) {
+            *a = v as f64 * wts[r];
         }
-        dst[base + i * stride] = acc as f32;
+        for j in (1..=r).rev() {
+            let (above, below, wj) = (row(i - j as isize), row(i + j as isize), wts[r - j]);
+            for ((a, &u), &d) in acc.iter_mut().zip(above).zip(below) {
+                *a += (u as f64 + d as f64) * wj;
+            }
+        }
+        for (o, &a) in out_row.iter_mut().zip(&acc) {
+            *o = a as f32;
+        }
     }
+    out
+}
+
+/// The 1-D pass along axis 1 (along each row), same per-pixel order as above,
+/// over an edge-clamped f64 copy of the row.
+fn correlate_rows(src: &[f32], w: usize, wts: &[f64]) -> Vec<f32> {
+    let r = wts.len() / 2;
+    let mut out = vec![0.0f32; src.len()];
+    let mut padded = vec![0.0f64; w + 2 * r];
+    let mut acc = vec![0.0f64; w];
+    for (src_row, out_row) in src.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
+        for (k, p) in padded.iter_mut().enumerate() {
+            *p = src_row[k.saturating_sub(r).min(w - 1)] as f64;
+        }
+        for (a, &v) in acc.iter_mut().zip(&padded[r..r + w]) {
+            *a = v * wts[r];
+        }
+        for j in (1..=r).rev() {
+            let (left, right, wj) = (
+                &padded[r - j..r - j + w],
+                &padded[r + j..r + j + w],
+                wts[r - j],
+            );
+            for ((a, &l), &rt) in acc.iter_mut().zip(left).zip(right) {
+                *a += (l + rt) * wj;
+            }
+        }
+        for (o, &a) in out_row.iter_mut().zip(&acc) {
+            *o = a as f32;
+        }
+    }
+    out
 }
 
 /// Gaussian filter of a map; `sigma` and `truncate` as in scipy (sigma <= 1e-15 is a copy).
@@ -77,15 +120,8 @@ pub fn gaussian_filter(img: &Map2, sigma: f64, truncate: f64) -> Result<Map2> {
         return Ok(img.clone());
     }
     let weights = gaussian_kernel1d(sigma, kernel_radius(sigma, truncate));
-    let mut tmp = vec![0.0f32; h * w];
-    for col in 0..w {
-        correlate_line(&img.data, &mut tmp, col, h, w, &weights);
-    }
-    let mut out = vec![0.0f32; h * w];
-    for row in 0..h {
-        correlate_line(&tmp, &mut out, row * w, w, 1, &weights);
-    }
-    Ok(Map2::new(h, w, out))
+    let tmp = correlate_columns(&img.data, h, w, &weights);
+    Ok(Map2::new(h, w, correlate_rows(&tmp, w, &weights)))
 }
 
 #[cfg(test)]
@@ -146,6 +182,47 @@ mod tests {
                 (s - abs_sum).abs() < 1e-9,
                 "sigma {sigma}: {s} vs {abs_sum}"
             );
+        }
+    }
+
+    /// scipy's line loop transcribed pixel by pixel: the oracle for the
+    /// row-sweeping passes above.
+    fn scipy_line_order(img: &Map2, sigma: f64, truncate: f64) -> Vec<f32> {
+        let wts = gaussian_kernel1d(sigma, kernel_radius(sigma, truncate));
+        let r = wts.len() / 2;
+        let line = |src: &[f32], dst: &mut [f32], base: usize, n: usize, stride: usize| {
+            let at = |i: isize| src[base + i.clamp(0, n as isize - 1) as usize * stride] as f64;
+            for i in 0..n as isize {
+                let mut acc = at(i) * wts[r];
+                for j in (1..=r as isize).rev() {
+                    acc += (at(i - j) + at(i + j)) * wts[r - j as usize];
+                }
+                dst[base + i as usize * stride] = acc as f32;
+            }
+        };
+        let (h, w) = (img.height, img.width);
+        let (mut tmp, mut out) = (vec![0.0f32; h * w], vec![0.0f32; h * w]);
+        for col in 0..w {
+            line(&img.data, &mut tmp, col, h, w);
+        }
+        for row in 0..h {
+            line(&tmp, &mut out, row * w, w, 1);
+        }
+        out
+    }
+
+    #[test]
+    fn row_sweeps_equal_scipys_line_order_bit_for_bit() {
+        for (h, w, sigma) in [(224, 224, 2.0), (37, 53, 1.0), (3, 40, 2.0), (1, 1, 2.0)] {
+            let g = hashed(h, w, 101);
+            let fast = gaussian_filter(&g, sigma, 4.0).unwrap();
+            let oracle = scipy_line_order(&g, sigma, 4.0);
+            let same = fast
+                .data
+                .iter()
+                .zip(&oracle)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "{h}x{w} sigma {sigma}");
         }
     }
 

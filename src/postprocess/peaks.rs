@@ -19,31 +19,59 @@
 
 use crate::map::Map2;
 
-/// Sliding maximum with edge clamping along one axis (`n` samples, `stride` apart).
-fn max_line(src: &[f32], dst: &mut [f32], base: usize, n: usize, stride: usize, r: usize) {
-    for i in 0..n {
-        let lo = i.saturating_sub(r);
-        let hi = (i + r).min(n - 1);
-        let mut m = f32::NEG_INFINITY;
-        for k in lo..=hi {
-            m = m.max(src[base + k * stride]);
+/// Sliding maximum over `[i - r, i + r]` (cut at the ends) of one row, in
+/// O(1) per pixel (van Herk / Gil-Werman): running maxima forwards and
+/// backwards within blocks of the window's length, so every window is the
+/// suffix of one block joined with the prefix of the next. A maximum does not
+/// depend on the order of its taps, so this equals the direct window loop
+/// (inputs come from the column pass, which never yields NaN).
+fn max_row(src: &[f32], dst: &mut [f32], r: usize, fwd: &mut Vec<f32>, bwd: &mut Vec<f32>) {
+    let (n, k) = (src.len(), 2 * r + 1);
+    let m = n + 2 * r;
+    let at = |j: usize| {
+        if j < r || j >= n + r {
+            f32::NEG_INFINITY
+        } else {
+            src[j - r]
         }
-        dst[base + i * stride] = m;
+    };
+    fwd.clear();
+    fwd.extend((0..m).map(at));
+    bwd.clear();
+    bwd.extend_from_slice(fwd);
+    for j in 1..m {
+        if j % k != 0 {
+            fwd[j] = fwd[j].max(fwd[j - 1]);
+        }
+    }
+    for j in (0..m - 1).rev() {
+        if j % k != k - 1 {
+            bwd[j] = bwd[j].max(bwd[j + 1]);
+        }
+    }
+    for (i, d) in dst.iter_mut().enumerate() {
+        *d = bwd[i].max(fwd[i + k - 1]);
     }
 }
 
 /// scipy `maximum_filter(img, footprint=ones((2r+1, 2r+1)), mode='nearest')`.
 /// Clamped taps only repeat edge values, which cannot change a maximum, so a
-/// window cut at the border gives the same result.
+/// window cut at the border gives the same result. The pass down the columns
+/// sweeps whole rows (contiguous memory) in the same tap order per pixel.
 fn maximum_filter(img: &Map2, r: usize) -> Vec<f32> {
     let (h, w) = (img.height, img.width);
-    let mut tmp = vec![0.0f32; h * w];
-    for col in 0..w {
-        max_line(&img.data, &mut tmp, col, h, w, r);
+    let mut tmp = vec![f32::NEG_INFINITY; h * w];
+    for (i, tmp_row) in tmp.chunks_exact_mut(w).enumerate() {
+        for k in i.saturating_sub(r)..=(i + r).min(h - 1) {
+            for (m, &v) in tmp_row.iter_mut().zip(&img.data[k * w..(k + 1) * w]) {
+                *m = m.max(v);
+            }
+        }
     }
     let mut out = vec![0.0f32; h * w];
-    for row in 0..h {
-        max_line(&tmp, &mut out, row * w, w, 1, r);
+    let (mut fwd, mut bwd) = (Vec::new(), Vec::new());
+    for (src, dst) in tmp.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
+        max_row(src, dst, r, &mut fwd, &mut bwd);
     }
     out
 }
@@ -186,6 +214,31 @@ mod tests {
             peak_local_max(&c, 2, 0.1, Some(0), Some(2)),
             vec![(15, 15), (25, 25)]
         );
+    }
+
+    #[test]
+    fn maximum_filter_equals_the_direct_window_maximum() {
+        for (h, w, r, m) in [
+            (30, 41, 20, 7),
+            (9, 5, 2, 3),
+            (224, 224, 20, 101),
+            (6, 50, 1, 5),
+        ] {
+            let g = hashed(h, w, m);
+            let direct: Vec<f32> = (0..h * w)
+                .map(|i| {
+                    let (row, col) = (i / w, i % w);
+                    let mut mx = f32::NEG_INFINITY;
+                    for y in row.saturating_sub(r)..=(row + r).min(h - 1) {
+                        for x in col.saturating_sub(r)..=(col + r).min(w - 1) {
+                            mx = mx.max(g.get(y, x));
+                        }
+                    }
+                    mx
+                })
+                .collect();
+            assert_eq!(maximum_filter(&g, r), direct, "{h}x{w} r {r}");
+        }
     }
 
     #[test]
