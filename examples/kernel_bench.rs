@@ -157,6 +157,7 @@ fn layers(batch: usize, reps: usize) {
 }
 
 fn main() {
+    graspd::alloc::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let num = |i: usize, d: usize| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
     match args.first().map(String::as_str) {

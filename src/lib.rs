@@ -4,6 +4,7 @@
 //! network tensor -> [`model`] forward -> maps -> [`postprocess`] pixel grasps
 //! -> [`geometry`] robot-frame poses -> response. [`pipeline`] wires the stages.
 
+pub mod alloc;
 pub mod bench;
 pub mod cli;
 pub mod config;
