@@ -254,3 +254,58 @@ fn fused_conv_bn_act_residual_matches_unfused() {
         assert!(d < 1e-5, "fused convT {act:?}: {d}");
     }
 }
+
+/// The Winograd path (stride-1 9x9 layers with enough channel pairs) against
+/// candle's stock ops, with BN, activation and a residual fused, on sizes that
+/// are not multiples of the 3x3 tile; a 3x3 layer stays on the direct engine.
+#[test]
+fn winograd_layers_match_stock_convs() {
+    use candle_core::ModuleT;
+    let cases = [
+        // (n, cin, cout, k, pad, h, w, transposed)
+        (1, 64, 32, 9, 4, 20, 17, true),
+        (3, 33, 32, 9, 4, 10, 14, false),
+        (2, 32, 40, 9, 0, 13, 12, false),
+        (1, 64, 64, 3, 1, 13, 11, true),
+    ];
+    for (i, (n, cin, cout, k, pad, h, w, transposed)) in cases.into_iter().enumerate() {
+        let seed = 60 + 10 * i as u64;
+        let x = rand(&[n, cin, h, w], seed);
+        let b = rand(&[cout], seed + 2);
+        let norm = bn(cout, seed + 3);
+        let affine = Affine::from_bn(&norm).unwrap();
+        let (prep, y) = if transposed {
+            let wt = rand(&[cin, cout, k, k], seed + 1);
+            let q = tp(1, pad, 0, 1);
+            let prep = Prepared::conv_t(&wt, Some(&b), q, Some(&affine))
+                .unwrap()
+                .unwrap();
+            (
+                prep,
+                kernels::stock_conv_transpose2d(&x, &wt, Some(&b), &q).unwrap(),
+            )
+        } else {
+            let wt = rand(&[cout, cin, k, k], seed + 1);
+            let p = cp(1, (pad, pad), 1);
+            let prep = Prepared::conv(&wt, Some(&b), p, Some(&affine))
+                .unwrap()
+                .unwrap();
+            (
+                prep,
+                kernels::stock_conv2d(&x, &wt, Some(&b), &p, 1).unwrap(),
+            )
+        };
+        let wino = k == 9 && std::env::var("GRASPD_WINOGRAD").map_or(true, |v| v != "off");
+        assert_eq!(
+            format!("{prep:?}").contains("winograd"),
+            wino,
+            "case {i}: {prep:?}"
+        );
+        let bn_y = norm.forward_t(&y, false).unwrap();
+        let res = rand(bn_y.dims(), seed + 4);
+        let ours = prep.forward(&x, Act::Gelu, Some(&res)).unwrap();
+        let theirs = (bn_y.gelu().unwrap() + &res).unwrap();
+        let d = rel_diff(&ours, &theirs);
+        assert!(d < 1e-5, "case {i} (k {k}, transposed {transposed}): {d}");
+    }
+}

@@ -62,6 +62,14 @@ pub(crate) struct SyncPtr(pub *mut f32);
 unsafe impl Send for SyncPtr {}
 unsafe impl Sync for SyncPtr {}
 
+impl SyncPtr {
+    /// The pointer, through the (Sync) wrapper: a closure that calls this
+    /// captures the wrapper, not its raw field.
+    pub fn ptr(self) -> *mut f32 {
+        self.0
+    }
+}
+
 thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }

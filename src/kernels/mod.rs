@@ -17,6 +17,7 @@ pub mod eltwise;
 mod engine;
 mod micro;
 mod ops;
+mod winograd;
 
 use std::sync::{Arc, OnceLock};
 
@@ -151,6 +152,8 @@ pub struct Prepared {
     k: (usize, usize),
     packed: Packed,
     bias: Vec<f32>,
+    /// The Winograd form, for the stride-1 3x3 and 9x9 layers it pays on.
+    wino: Option<winograd::Winograd>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -161,9 +164,14 @@ enum Kind {
 
 impl std::fmt::Debug for Prepared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let wino = if self.wino.is_some() {
+            ", winograd"
+        } else {
+            ""
+        };
         write!(
             f,
-            "Prepared({:?}, cout {}, k {:?})",
+            "Prepared({:?}, cout {}, k {:?}{wino})",
             self.kind, self.cout, self.k
         )
     }
@@ -244,12 +252,17 @@ impl Prepared {
             return Ok(None);
         }
         let (wv, dims, bias) = fold(w, b, 0, bn)?;
+        let (o, c, kh, kw) = dims;
+        let wino = winograd::Winograd::eligible((kh, kw), p.stride, p.dilation, c, o).then(|| {
+            winograd::Winograd::new(o, c, kh, |m, ci, a, b| wv[((m * c + ci) * kh + a) * kw + b])
+        });
         Ok(Some(Prepared {
             kind: Kind::Conv(p),
             cout: dims.0,
             k: (dims.2, dims.3),
             packed: conv::conv_pack(&wv, dims, p.stride),
             bias,
+            wino,
         }))
     }
 
@@ -264,12 +277,21 @@ impl Prepared {
             return Ok(None);
         }
         let (wv, dims, bias) = fold(w, b, 1, bn)?;
+        let (ci, co, kh, kw) = dims;
+        // A stride-1 transposed conv is the conv with the flipped, transposed kernel.
+        let wino =
+            winograd::Winograd::eligible((kh, kw), p.stride, p.dilation, ci, co).then(|| {
+                winograd::Winograd::new(co, ci, kh, |m, c, a, b| {
+                    wv[((c * co + m) * kh + (kh - 1 - a)) * kw + (kw - 1 - b)]
+                })
+            });
         Ok(Some(Prepared {
             kind: Kind::ConvT(p),
             cout: dims.1,
             k: (dims.2, dims.3),
             packed: ops::convt_packed(&wv, dims, &p),
             bias,
+            wino,
         }))
     }
 
@@ -314,7 +336,18 @@ impl Prepared {
                 let shape = (xd.0, self.cout, g.gh, g.gw);
                 check_res(res, shape)?;
                 let mut out = vec![0f32; xd.0 * self.cout * g.gh * g.gw];
-                conv::conv_forward(x, &g, &self.packed, &mut out, Some(&self.bias), act, res);
+                match &self.wino {
+                    Some(wg) if wg.fits(&g) => wg.forward(x, &g, &mut out, &self.bias, act, res),
+                    _ => conv::conv_forward(
+                        x,
+                        &g,
+                        &self.packed,
+                        &mut out,
+                        Some(&self.bias),
+                        act,
+                        res,
+                    ),
+                }
                 (out, shape)
             }
             Kind::ConvT(p) => {
@@ -322,6 +355,14 @@ impl Prepared {
                 let shape = (xd.0, self.cout, plan.1.out, plan.2.out);
                 check_res(res, shape)?;
                 let mut out = vec![0f32; shape.0 * shape.1 * shape.2 * shape.3];
+                if let Some(wg) = self
+                    .wino
+                    .as_ref()
+                    .filter(|wg| p.stride == 1 && wg.fits(&plan.0))
+                {
+                    wg.forward(x, &plan.0, &mut out, &self.bias, act, res);
+                    return Ok((CpuStorage::F32(out), Shape::from(shape)));
+                }
                 conv::convt_forward(
                     x,
                     plan,
