@@ -15,6 +15,7 @@ pub mod conv;
 mod depthwise;
 pub mod eltwise;
 mod engine;
+pub mod gates;
 mod micro;
 mod ops;
 mod winograd;

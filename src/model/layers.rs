@@ -146,7 +146,12 @@ impl Conv2d {
         }
     }
 
-    fn record(&self, x: &Tensor, y: &Tensor) -> Result<()> {
+    /// Report one call to the layer table (see [`summary`]), for callers that
+    /// compute this layer inside a fused kernel.
+    pub(crate) fn record(&self, x: &Tensor, y: &Tensor) -> Result<()> {
+        if !summary::recording() {
+            return Ok(());
+        }
         let s = &self.spec;
         let params = self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
         let (_, _, oh, ow) = y.dims4()?;

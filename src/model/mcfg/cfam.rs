@@ -12,6 +12,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::blocks::{adaptive_max_pool2d, global_avg_max};
+use crate::kernels::{self, gates, Act};
 use crate::model::layers::{cat_channels, gelu_tanh, resize_bilinear, Conv2d, ConvSpec, Linear};
 
 /// Widths of a CFAM.
@@ -81,35 +82,65 @@ impl Cfam {
     }
 
     /// `(X1, X2, X3) -> (X4, X5)`; X4 has X2's spatial size, X5 has X1's.
-    pub fn forward(&self, x1: &Tensor, x2: &Tensor, x3: &Tensor) -> Result<(Tensor, Tensor)> {
+    /// At inference on CPU the convs run fused (cached weights, the dilated
+    /// sum as residuals) and the gates as one-pass kernels ([`gates`]); the
+    /// composed candle ops remain for training (autograd) and other devices.
+    pub fn forward_t(
+        &self,
+        x1: &Tensor,
+        x2: &Tensor,
+        x3: &Tensor,
+        train: bool,
+    ) -> Result<(Tensor, Tensor)> {
+        let fast = !train && kernels::serves(&[x1, x2, x3]);
+        let conv = |c: &Conv2d, x: &Tensor, res: Option<&Tensor>| -> Result<Tensor> {
+            match (fast, res) {
+                (true, _) => c.forward_fused(x, None, Act::None, res),
+                (false, None) => c.forward(x),
+                (false, Some(r)) => c.forward(x)? + r,
+            }
+        };
         let (_, _, h, w) = x1.dims4()?;
         let (_, _, h2, w2) = x2.dims4()?;
         // A 1x1 conv commutes with bilinear resizing, so reduce first and
         // resize the narrow tensors.
-        let r1 = self.reduce[0].forward(x1)?;
-        let r2 = resize_bilinear(&self.reduce[1].forward(x2)?, h, w, false)?;
-        let r3 = resize_bilinear(&self.reduce[2].forward(x3)?, h, w, false)?;
+        let r1 = conv(&self.reduce[0], x1, None)?;
+        let r2 = resize_bilinear(&conv(&self.reduce[1], x2, None)?, h, w, false)?;
+        let r3 = resize_bilinear(&conv(&self.reduce[2], x3, None)?, h, w, false)?;
         let f = cat_channels(&[&r1, &r2, &r3])?;
 
-        let mut s = self.dilated[0].forward(&f)?;
-        for conv in &self.dilated[1..] {
-            s = (s + conv.forward(&f)?)?;
+        let mut s = conv(&self.dilated[0], &f, None)?;
+        for c in &self.dilated[1..] {
+            s = conv(c, &f, Some(&s))?;
         }
-        let pooled = cat_channels(&[&s.mean_keepdim(1)?, &s.max_keepdim(1)?])?;
-        let spatial = candle_nn::ops::sigmoid(&self.spatial.forward(&pooled)?)?;
-        let fs = f.broadcast_mul(&spatial)?;
-
-        let (avg, max) = global_avg_max(&f)?;
-        let (n, c) = avg.dims2()?;
-        // One call on both descriptors: the FC is shared, and the layer table
-        // must list its parameters once. Rows do not mix, so frames stay apart.
-        let both = self.shared_fc(&Tensor::cat(&[&avg, &max], 0)?)?;
-        let channel = candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
-        let fc = f.broadcast_mul(&channel.reshape((n, c, 1, 1))?)?;
-
-        let g = (fs + fc)?;
-        let x5 = self.out_x5.forward(&g)?;
-        let x4 = self.out_x4.forward(&adaptive_max_pool2d(&g, h2, w2)?)?;
+        let (n, c) = (f.dim(0)?, f.dim(1)?);
+        let g = if fast {
+            let wv: Vec<f32> = self.spatial.weight().flatten_all()?.to_vec1()?;
+            let b = match self.spatial.bias() {
+                Some(b) => b.to_vec1::<f32>()?[0],
+                None => 0.0,
+            };
+            let spatial = gates::channel_pool_gate(&s, [wv[0], wv[1]], b)?;
+            // The gate kernel is this 1x1 conv (with the pooling and sigmoid).
+            self.spatial.record(&s, &spatial)?;
+            let both = self.shared_fc(&gates::global_mean_max(&f)?)?;
+            let channel =
+                candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
+            gates::apply_gates(&f, &spatial, &channel)?
+        } else {
+            let pooled = cat_channels(&[&s.mean_keepdim(1)?, &s.max_keepdim(1)?])?;
+            let spatial = candle_nn::ops::sigmoid(&self.spatial.forward(&pooled)?)?;
+            let fs = f.broadcast_mul(&spatial)?;
+            let (avg, max) = global_avg_max(&f)?;
+            // One call on both descriptors: the FC is shared, and the layer table
+            // must list its parameters once. Rows do not mix, so frames stay apart.
+            let both = self.shared_fc(&Tensor::cat(&[&avg, &max], 0)?)?;
+            let channel =
+                candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
+            (fs + f.broadcast_mul(&channel.reshape((n, c, 1, 1))?)?)?
+        };
+        let x5 = conv(&self.out_x5, &g, None)?;
+        let x4 = conv(&self.out_x4, &adaptive_max_pool2d(&g, h2, w2)?, None)?;
         Ok((x4, x5))
     }
 }

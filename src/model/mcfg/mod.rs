@@ -170,7 +170,7 @@ impl GraspNet for McfgNet {
             b = m.forward_t(&b, train)?;
         }
         let (skip_half, skip_full) = match &self.cfam {
-            Some(c) => c.forward(&x1, &x2, &x3)?,
+            Some(c) => c.forward_t(&x1, &x2, &x3, train)?,
             None => (x2, x1),
         };
 

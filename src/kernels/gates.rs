@@ -1,0 +1,217 @@
+//! One-pass CPU kernels for the attention gates of MCFG-Net's CFAM, used at
+//! inference only (no backward; training keeps the composed candle ops).
+//!
+//! Composed from candle ops, each gate costs several full passes over a
+//! `[n, 48, 224, 224]` tensor: channel mean, channel max, a concatenation, a
+//! 1x1 conv and a sigmoid for the spatial gate; two broadcast products and a
+//! sum to apply both gates. Each kernel here is one parallel pass.
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+use super::eltwise::contiguous_slice;
+
+fn sigmoid(v: f32) -> f32 {
+    1.0 / (1.0 + (-v).exp())
+}
+
+/// `sigmoid(w[0] * mean_c(s) + w[1] * max_c(s) + bias)`: `[n, c, h, w] -> [n, 1, h, w]`.
+pub fn channel_pool_gate(s: &Tensor, w: [f32; 2], bias: f32) -> Result<Tensor> {
+    s.contiguous()?
+        .apply_op1_no_bwd(&ChannelPoolGate { w, bias })
+}
+
+struct ChannelPoolGate {
+    w: [f32; 2],
+    bias: f32,
+}
+
+impl CustomOp1 for ChannelPoolGate {
+    fn name(&self) -> &'static str {
+        "graspd-channel-pool-gate"
+    }
+    fn cpu_fwd(&self, st: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h, w) = l.shape().dims4()?;
+        let x = contiguous_slice(st, l)?;
+        let plane = h * w;
+        let mut out = vec![0f32; n * plane];
+        // Row chunks: each task sums its pixels over all channels, reading
+        // every channel's row contiguously.
+        out.par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(row, dst)| {
+                let (img, y) = (row / h, row % h);
+                let mut sum = vec![0f32; w];
+                let mut max = vec![f32::NEG_INFINITY; w];
+                for ci in 0..c {
+                    let src = &x[(img * c + ci) * plane + y * w..][..w];
+                    for ((s, m), &v) in sum.iter_mut().zip(max.iter_mut()).zip(src) {
+                        *s += v;
+                        *m = m.max(v);
+                    }
+                }
+                for ((d, &s), &m) in dst.iter_mut().zip(&sum).zip(&max) {
+                    *d = sigmoid(self.w[0] * (s / c as f32) + self.w[1] * m + self.bias);
+                }
+            });
+        Ok((CpuStorage::F32(out), Shape::from((n, 1, h, w))))
+    }
+}
+
+/// Spatial mean and max of every channel, stacked as `[2n, c]`: rows `0..n`
+/// the means, rows `n..2n` the maxima (one shared FC then sees both).
+pub fn global_mean_max(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1_no_bwd(&GlobalMeanMax)
+}
+
+struct GlobalMeanMax;
+
+impl CustomOp1 for GlobalMeanMax {
+    fn name(&self) -> &'static str {
+        "graspd-global-mean-max"
+    }
+    fn cpu_fwd(&self, st: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h, w) = l.shape().dims4()?;
+        let x = contiguous_slice(st, l)?;
+        let plane = h * w;
+        let stats: Vec<(f32, f32)> = (0..n * c)
+            .into_par_iter()
+            .map(|p| {
+                let src = &x[p * plane..][..plane];
+                let sum: f32 = src.iter().sum();
+                let max = src.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                (sum / plane as f32, max)
+            })
+            .collect();
+        let mut out = vec![0f32; 2 * n * c];
+        for (p, (mean, max)) in stats.into_iter().enumerate() {
+            out[p] = mean;
+            out[n * c + p] = max;
+        }
+        Ok((CpuStorage::F32(out), Shape::from((2 * n, c))))
+    }
+}
+
+/// `f * spatial + f * channel` with `spatial` `[n, 1, h, w]` and `channel`
+/// `[n, c]`: both gates applied and summed in one pass.
+pub fn apply_gates(f: &Tensor, spatial: &Tensor, channel: &Tensor) -> Result<Tensor> {
+    f.contiguous()?
+        .apply_op3_no_bwd(&spatial.contiguous()?, &channel.contiguous()?, &ApplyGates)
+}
+
+struct ApplyGates;
+
+impl CustomOp3 for ApplyGates {
+    fn name(&self) -> &'static str {
+        "graspd-apply-gates"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h, w) = l1.shape().dims4()?;
+        if l2.shape().dims() != [n, 1, h, w] || l3.shape().dims() != [n, c] {
+            candle_core::bail!(
+                "apply_gates: gates {:?} and {:?} do not fit {:?}",
+                l2.shape(),
+                l3.shape(),
+                l1.shape()
+            )
+        }
+        let (f, sp, ch) = (
+            contiguous_slice(s1, l1)?,
+            contiguous_slice(s2, l2)?,
+            contiguous_slice(s3, l3)?,
+        );
+        let plane = h * w;
+        let mut out = vec![0f32; f.len()];
+        out.par_chunks_mut(plane.max(1))
+            .enumerate()
+            .for_each(|(p, dst)| {
+                let (img, g) = (p / c, ch[p]);
+                let src = &f[p * plane..][..plane];
+                let gate = &sp[img * plane..][..plane];
+                for ((d, &v), &s) in dst.iter_mut().zip(src).zip(gate) {
+                    *d = v * s + v * g;
+                }
+            });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, D};
+
+    fn values(shape: &[usize], seed: u32) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n as u32)
+            .map(|i| {
+                ((i.wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 2001) as f32 / 1000.0 - 1.0
+            })
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    #[test]
+    fn gates_match_the_composed_candle_ops() {
+        let (n, c, h, w) = (2, 5, 7, 9);
+        let f = values(&[n, c, h, w], 1);
+        let s = values(&[n, c, h, w], 2);
+
+        let pooled = Tensor::cat(
+            &[&s.mean_keepdim(1).unwrap(), &s.max_keepdim(1).unwrap()],
+            1,
+        )
+        .unwrap();
+        let mixed = ((pooled.narrow(1, 0, 1).unwrap() * 0.7).unwrap()
+            + (pooled.narrow(1, 1, 1).unwrap() * -1.3).unwrap())
+        .unwrap();
+        let want = candle_nn::ops::sigmoid(&(mixed + 0.25).unwrap()).unwrap();
+        let got = channel_pool_gate(&s, [0.7, -1.3], 0.25).unwrap();
+        assert!(max_diff(&got, &want) < 1e-6);
+
+        let flat = f.flatten_from(2).unwrap();
+        let want = Tensor::cat(
+            &[
+                &flat.mean(D::Minus1).unwrap(),
+                &flat.max(D::Minus1).unwrap(),
+            ],
+            0,
+        )
+        .unwrap();
+        assert!(max_diff(&global_mean_max(&f).unwrap(), &want) < 1e-6);
+
+        let spatial = values(&[n, 1, h, w], 3);
+        let channel = values(&[n, c], 4);
+        let want = (f.broadcast_mul(&spatial).unwrap()
+            + f.broadcast_mul(&channel.reshape((n, c, 1, 1)).unwrap())
+                .unwrap())
+        .unwrap();
+        assert_eq!(
+            max_diff(&apply_gates(&f, &spatial, &channel).unwrap(), &want),
+            0.0
+        );
+        assert!(apply_gates(&f, &channel, &spatial).is_err());
+    }
+}
