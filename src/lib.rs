@@ -23,6 +23,7 @@ pub mod postprocess;
 pub mod preprocess;
 pub mod proto;
 pub mod render;
+pub mod rng;
 pub mod server;
 pub mod service;
 pub mod shared;

@@ -87,9 +87,14 @@ pub(crate) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R 
     })
 }
 
-/// The padded buffer of `x` (`[n, c, h, w]`), or `x` itself when no padding is needed.
+/// The padded buffer of `x` (`[n, c, h, w]`), or `x` itself when no padding
+/// is needed and `x` already extends past the last plane by the slack the
+/// wrap-around columns read (a 1x1 kernel needs none). Without that slack
+/// those reads would leave the slice: garbage the output pass drops, but the
+/// weight gradient multiplies it by the zeroed gradient columns, and 0 * NaN
+/// from whatever memory follows is NaN.
 pub(crate) fn padded<'a>(x: &'a [f32], g: &Geom) -> std::borrow::Cow<'a, [f32]> {
-    if g.is_identity() {
+    if g.is_identity() && x.len() >= g.n * g.kc() * g.plane() + (g.kw - 1) * g.dw {
         return std::borrow::Cow::Borrowed(x);
     }
     let (hp, wp, s) = (g.hp(), g.wp(), g.s);
@@ -374,4 +379,54 @@ pub(crate) fn grad_weight(x: &[f32], g: &Geom, grad: &[f32], o: usize) -> Vec<f3
                 a
             },
         )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weight_gradient_never_reads_past_an_unpadded_input() {
+        // A 3x3 "valid" conv: the engine needs no padding, so it may work on
+        // the input in place; the memory after it holds NaN here.
+        let g = Geom {
+            n: 2,
+            c: 3,
+            h: 6,
+            w: 7,
+            s: 1,
+            top: 0,
+            left: 0,
+            kh: 3,
+            kw: 3,
+            dh: 1,
+            dw: 1,
+            gh: 4,
+            gw: 5,
+        };
+        let len = g.n * g.c * g.h * g.w;
+        let mut buf: Vec<f32> = (0..len).map(|i| (i % 7) as f32 * 0.25 - 0.5).collect();
+        buf.extend(std::iter::repeat_n(f32::NAN, 64));
+        let o = 2;
+        let grad: Vec<f32> = (0..g.n * o * g.gh * g.gw)
+            .map(|i| (i % 5) as f32 - 2.0)
+            .collect();
+        let dw = grad_weight(&buf[..len], &g, &grad, o);
+        assert!(dw.iter().all(|v| v.is_finite()), "{dw:?}");
+        // And it equals the direct sum.
+        for (tap, oi, ci) in [(0, 0, 0), (4, 1, 2), (8, 0, 1)] {
+            let (a, b) = (tap / 3, tap % 3);
+            let mut want = 0f32;
+            for n in 0..g.n {
+                for y in 0..g.gh {
+                    for x in 0..g.gw {
+                        let gv = grad[((n * o + oi) * g.gh + y) * g.gw + x];
+                        want += gv * buf[((n * g.c + ci) * g.h + y + a) * g.w + x + b];
+                    }
+                }
+            }
+            let got = dw[(tap * o + oi) * g.c + ci];
+            assert!((got - want).abs() < 1e-4, "tap {tap}: {got} vs {want}");
+        }
+    }
 }

@@ -574,36 +574,28 @@ pub fn dropout_state() -> Option<u64> {
     DROPOUT_STATE.with(|s| s.get())
 }
 
-/// SplitMix64 step (the same generator as `crate::train::rng`).
-fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 impl ModuleT for Dropout {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if !(train && self.p > 0.0) {
             return Ok(x.clone());
         }
-        let Some(mut state) = dropout_state() else {
+        let Some(state) = dropout_state() else {
             return candle_nn::ops::dropout(x, self.p);
         };
+        let mut rng = crate::rng::Rng::from_state(state);
         let scale = 1.0 / (1.0 - self.p);
         // Keep an element when its 24-bit uniform draw is >= p (probability 1 - p).
         let threshold = (self.p as f64 * (1u64 << 24) as f64) as u64;
         let mask: Vec<f32> = (0..x.elem_count())
             .map(|_| {
-                if splitmix64(&mut state) >> 40 >= threshold {
+                if rng.next_u64() >> 40 >= threshold {
                     scale
                 } else {
                     0.0
                 }
             })
             .collect();
-        set_dropout_seed(Some(state));
+        set_dropout_seed(Some(rng.state()));
         let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
         x * mask
     }

@@ -3,7 +3,7 @@
 //! `pcd<stem>cpos.txt`) plus a `pcd<stem>scene.json` record.
 //!
 //! A scene is a pure function of (camera profile, seed, index, object range,
-//! noise): [`rng::Rng`] streams are derived from those, never from the OS, so the
+//! noise): [`crate::rng::Rng`] streams are derived from those, never from the OS, so the
 //! same arguments give the same bytes and scene `i` does not depend on how many
 //! others are generated alongside it.
 
@@ -11,7 +11,6 @@ pub mod grasps;
 pub mod raycast;
 pub mod record;
 pub mod render;
-pub mod rng;
 pub mod scene;
 
 use std::path::{Path, PathBuf};
@@ -28,7 +27,7 @@ pub use scene::{Object, ObjectKind, Scene};
 
 use crate::error::{Error, Result};
 use crate::geometry::{CameraProfile, CameraRig, Intrinsics};
-use rng::Rng;
+use crate::rng::Rng;
 
 /// The built-in camera: the project's Cornell-like Kinect profile.
 pub const BUILTIN_PROFILE_TOML: &str = include_str!("../../config/cameras/cornell.toml");
@@ -147,8 +146,11 @@ pub fn sample_scene(cfg: &SynthConfig, rig: &CameraRig, index: u64) -> Result<Sc
     let mut rng = Rng::derive(cfg.seed, index, STREAM_LAYOUT);
     let (w, h) = (f64::from(rig.camera.width), f64::from(rig.camera.height));
     let span = (cfg.max_objects - cfg.min_objects + 1) as u64;
-    let n = cfg.min_objects + rng.below(span) as usize;
-    let (u, v) = (w * rng.range(0.35, 0.65), h * rng.range(0.35, 0.65));
+    let n = cfg.min_objects + rng.below_mod(span) as usize;
+    let (u, v) = (
+        w * rng.uniform_in(0.35, 0.65),
+        h * rng.uniform_in(0.35, 0.65),
+    );
     let cluster = table_point(rig, u, v).ok_or_else(|| {
         Error::invalid(format!(
             "camera {} does not see the table plane z = 0 near the image centre",
@@ -173,17 +175,19 @@ pub fn sample_scene(cfg: &SynthConfig, rig: &CameraRig, index: u64) -> Result<Sc
         &visible,
     );
     let table_albedo = scene::hsv(
-        rng.range(0.04, 0.14),
-        rng.range(0.0, 0.45),
-        rng.range(0.35, 0.8),
+        rng.uniform_in(0.04, 0.14),
+        rng.uniform_in(0.0, 0.45),
+        rng.uniform_in(0.35, 0.8),
     );
-    let light_dir =
-        render::light_direction(rng.range(0.9, 1.45), rng.range(0.0, std::f64::consts::TAU));
+    let light_dir = render::light_direction(
+        rng.uniform_in(0.9, 1.45),
+        rng.uniform_in(0.0, std::f64::consts::TAU),
+    );
     Ok(Scene {
         objects,
         table_albedo,
         light_dir,
-        ambient: rng.range(0.25, 0.45),
+        ambient: rng.uniform_in(0.25, 0.45),
     })
 }
 

@@ -6,9 +6,9 @@
 use nalgebra::{Point3, Vector3};
 
 use super::raycast::Target;
-use super::rng::Rng;
 use super::scene::Scene;
 use crate::geometry::CameraRig;
+use crate::rng::Rng;
 
 /// `label` value of a pixel that sees the table, and of one that sees nothing.
 pub const LABEL_TABLE: i32 = -1;
@@ -155,12 +155,12 @@ fn sensor_depth(
         }
     }
     // Blob holes (specular or absorbing patches).
-    let holes = (noise * rng.range(1.0, 4.99)).floor() as usize;
+    let holes = (noise * rng.uniform_in(1.0, 4.99)).floor() as usize;
     let r_max = 2.0 + w.max(h) as f64 / 45.0;
     for _ in 0..holes {
-        let (cx, cy) = (rng.range(0.0, w as f64), rng.range(0.0, h as f64));
-        let (rx, ry) = (rng.range(1.5, r_max), rng.range(1.5, r_max));
-        let th = rng.range(0.0, std::f64::consts::PI);
+        let (cx, cy) = (rng.uniform_in(0.0, w as f64), rng.uniform_in(0.0, h as f64));
+        let (rx, ry) = (rng.uniform_in(1.5, r_max), rng.uniform_in(1.5, r_max));
+        let th = rng.uniform_in(0.0, std::f64::consts::PI);
         let (s, c) = th.sin_cos();
         let reach = rx.max(ry).ceil() as i64;
         for r in (cy as i64 - reach).max(0)..(cy as i64 + reach + 1).min(h as i64) {

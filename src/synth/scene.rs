@@ -4,7 +4,7 @@
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::rng::Rng;
+use crate::rng::Rng;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -272,23 +272,23 @@ pub fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
 /// leaves `clear` metres either side inside a gripper of `max_opening`.
 pub fn sample_shape(rng: &mut Rng, max_opening: f64, clear: f64) -> ShapeDraw {
     let g = (max_opening - 2.0 * clear).max(0.008);
-    let narrow = |rng: &mut Rng, lo: f64, hi: f64| rng.range(lo.min(0.6 * g), hi.min(g));
+    let narrow = |rng: &mut Rng, lo: f64, hi: f64| rng.uniform_in(lo.min(0.6 * g), hi.min(g));
     let pick = rng.uniform();
     if pick < 0.3 {
         // Three dimensions, then a resting face whose horizontal extents stay graspable.
         let dims = [
             narrow(rng, 0.02, 0.07),
-            rng.range(0.03, 0.13),
-            rng.range(0.025, 0.10),
+            rng.uniform_in(0.03, 0.13),
+            rng.uniform_in(0.025, 0.10),
         ];
-        let mut face = rng.below(3) as usize;
+        let mut face = rng.below_mod(3) as usize;
         let horiz = |f: usize| {
             let h: Vec<f64> = (0..3).filter(|&i| i != f).map(|i| dims[i]).collect();
             (h[0].max(h[1]), h[0].min(h[1]))
         };
         if horiz(face).1 > g {
             // Lying on a side that keeps the (always graspable) first dimension horizontal.
-            face = 1 + rng.below(2) as usize;
+            face = 1 + rng.below_mod(2) as usize;
         }
         let (long, short) = horiz(face);
         (
@@ -300,9 +300,9 @@ pub fn sample_shape(rng: &mut Rng, max_opening: f64, clear: f64) -> ShapeDraw {
         )
     } else if pick < 0.5 {
         let size = [
-            rng.range(0.10, 0.22),
+            rng.uniform_in(0.10, 0.22),
             narrow(rng, 0.012, 0.035),
-            rng.range(0.01, 0.035),
+            rng.uniform_in(0.01, 0.035),
         ];
         (ObjectKind::Bar, true, 0, size, 0.0)
     } else if pick < 0.8 {
@@ -312,7 +312,7 @@ pub fn sample_shape(rng: &mut Rng, max_opening: f64, clear: f64) -> ShapeDraw {
                 ObjectKind::Cylinder,
                 true,
                 0,
-                [d, d, rng.range(0.03, 0.15)],
+                [d, d, rng.uniform_in(0.03, 0.15)],
                 0.0,
             )
         } else {
@@ -321,16 +321,16 @@ pub fn sample_shape(rng: &mut Rng, max_opening: f64, clear: f64) -> ShapeDraw {
                 ObjectKind::Cylinder,
                 false,
                 0,
-                [rng.range(0.06, 0.20), d, d],
+                [rng.uniform_in(0.06, 0.20), d, d],
                 0.0,
             )
         }
     } else {
         let w = narrow(rng, 0.015, 0.04);
         let size = [
-            rng.range(0.06, 0.15),
-            rng.range(0.05, 0.13).max(w + 0.01),
-            rng.range(0.015, 0.05),
+            rng.uniform_in(0.06, 0.15),
+            rng.uniform_in(0.05, 0.13).max(w + 0.01),
+            rng.uniform_in(0.015, 0.05),
         ];
         (ObjectKind::LShape, true, 0, size, w)
     }
@@ -353,11 +353,11 @@ pub fn place_objects(
         for _attempt in 0..80 {
             let (kind, standing, face, size, arm) = shape(rng);
             let r = spread * rng.uniform().sqrt();
-            let phi = rng.range(0.0, std::f64::consts::TAU);
+            let phi = rng.uniform_in(0.0, std::f64::consts::TAU);
             let pos = [cluster[0] + r * phi.cos(), cluster[1] + r * phi.sin()];
-            let yaw = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
+            let yaw = rng.uniform_in(-std::f64::consts::PI, std::f64::consts::PI);
             let h = rng.uniform();
-            let albedo = hsv(h, rng.range(0.25, 0.9), rng.range(0.3, 0.95));
+            let albedo = hsv(h, rng.uniform_in(0.25, 0.9), rng.uniform_in(0.3, 0.95));
             let obj = Object::new(kind, standing, face, pos, yaw, size, arm, albedo);
             if !visible(&Point3::new(pos[0], pos[1], obj.top())) {
                 continue;

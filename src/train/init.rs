@@ -10,8 +10,8 @@
 use candle_core::Tensor;
 use candle_nn::VarMap;
 
-use super::rng::Rng;
 use crate::error::{Error, Result};
+use crate::rng::Rng;
 
 pub fn init_varmap(varmap: &VarMap, rng: &mut Rng) -> Result<()> {
     let data = varmap

@@ -4,7 +4,7 @@
 //! LambdaLR (5 warm-up epochs from 0.2x, then 0.95^(e-5)), smooth-L1 (beta 1,
 //! mean) summed over the pos/cos/sin/width maps, batch 16; Cornell-style frames
 //! are augmented (90° rotations, zoom 0.5..1), Jacquard-style frames resized.
-//! Everything random comes from one seeded [`rng::Rng`] whose state, with the
+//! Everything random comes from one seeded [`crate::rng::Rng`] whose state, with the
 //! optimizer moments, is checkpointed each epoch: `--resume` continues the very
 //! same run.
 
@@ -14,7 +14,6 @@ pub mod checkpoint;
 pub mod init;
 pub mod plot;
 pub mod report;
-pub mod rng;
 pub mod schedule;
 pub mod sources;
 pub mod targets;

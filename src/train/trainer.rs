@@ -13,7 +13,6 @@ use super::adam::{Adam, AdamConfig};
 use super::augment::{prepare, Aug, Pipeline};
 use super::checkpoint::{self, Provenance, RunState};
 use super::report::{self, EpochRecord, Progress};
-use super::rng::Rng;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
 use crate::error::{Error, Result};
@@ -21,6 +20,7 @@ use crate::map::Map2;
 use crate::model::layers::{dropout_state, set_dropout_seed};
 use crate::model::{build, GraspNet};
 use crate::postprocess::{detect_grasps, post_process_maps, PixelGrasp, PostConfig};
+use crate::rng::Rng;
 
 #[derive(Clone, Debug)]
 pub struct TrainSummary {
