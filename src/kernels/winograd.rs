@@ -1,5 +1,6 @@
-//! Winograd F(3x3, 3x3) for the stride-1, undilated convs whose kernel side
-//! is a multiple of 3 (the 3x3 residual convs, the 9x9 transposed convs).
+//! Winograd F(3x3, 3x3) for stride-1, undilated convs whose kernel side is a
+//! multiple of 3; graspd turns it on only where it measured faster, the 9x9
+//! layers (see [`Winograd::eligible`]).
 //!
 //! Every 3x3 output tile comes from a 5x5 input tile: `Y = A^T [U . V] A`
 //! with `U = G g G^T` (weights, once at load) and `V = B^T d B` (input), 25
