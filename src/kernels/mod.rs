@@ -254,9 +254,10 @@ impl Prepared {
         }
         let (wv, dims, bias) = fold(w, b, 0, bn)?;
         let (o, c, kh, kw) = dims;
-        let wino = winograd::Winograd::eligible((kh, kw), p.stride, p.dilation, c, o).then(|| {
-            winograd::Winograd::new(o, c, kh, |m, ci, a, b| wv[((m * c + ci) * kh + a) * kw + b])
-        });
+        let wino =
+            winograd::Winograd::for_layer((kh, kw), p.stride, p.dilation, (c, o), |m, ci, a, b| {
+                wv[((m * c + ci) * kh + a) * kw + b]
+            });
         Ok(Some(Prepared {
             kind: Kind::Conv(p),
             cout: dims.0,
@@ -280,12 +281,13 @@ impl Prepared {
         let (wv, dims, bias) = fold(w, b, 1, bn)?;
         let (ci, co, kh, kw) = dims;
         // A stride-1 transposed conv is the conv with the flipped, transposed kernel.
-        let wino =
-            winograd::Winograd::eligible((kh, kw), p.stride, p.dilation, ci, co).then(|| {
-                winograd::Winograd::new(co, ci, kh, |m, c, a, b| {
-                    wv[((c * co + m) * kh + (kh - 1 - a)) * kw + (kw - 1 - b)]
-                })
-            });
+        let wino = winograd::Winograd::for_layer(
+            (kh, kw),
+            p.stride,
+            p.dilation,
+            (ci, co),
+            |m, c, a, b| wv[((c * co + m) * kh + (kh - 1 - a)) * kw + (kw - 1 - b)],
+        );
         Ok(Some(Prepared {
             kind: Kind::ConvT(p),
             cout: dims.1,

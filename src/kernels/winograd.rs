@@ -79,6 +79,18 @@ impl Winograd {
         !off && stride == 1 && dilation == 1 && k == (9, 9) && cin * cout >= 1024
     }
 
+    /// The transformed weights of a layer where [`Winograd::eligible`] holds,
+    /// else None; `get` as in [`Winograd::new`].
+    pub fn for_layer(
+        k: (usize, usize),
+        stride: usize,
+        dilation: usize,
+        (cin, cout): (usize, usize),
+        get: impl Fn(usize, usize, usize, usize) -> f32,
+    ) -> Option<Self> {
+        Self::eligible(k, stride, dilation, cin, cout).then(|| Self::new(cout, cin, k.0, get))
+    }
+
     /// Whether an engine geometry is one this transform computes.
     pub fn fits(&self, g: &Geom) -> bool {
         g.s == 1
