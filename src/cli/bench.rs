@@ -88,7 +88,7 @@ fn forward(a: BenchForwardArgs) -> Result<()> {
     }
     let net = match &a.model.weights {
         Some(w) => weights::load_network(&spec, w, &dev)?,
-        None => weights::build_random(&spec, &dev)?.1,
+        None => weights::random_inference_network(&spec, &dev)?,
     };
     let threads = super::threads();
     eprintln!(

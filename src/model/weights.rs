@@ -34,6 +34,32 @@ pub fn build_random(spec: &ModelSpec, device: &Device) -> Result<(VarMap, Box<dy
     Ok((varmap, net))
 }
 
+/// A randomly initialised network on constant tensors, as a loaded one would be.
+/// Built on a [`VarMap`] its weights are `Var`s, which the fast kernels treat as
+/// trainable and prepare again on every forward; a benchmark of that measures
+/// the preparation, not the network.
+pub fn random_inference_network(spec: &ModelSpec, device: &Device) -> Result<Box<dyn GraspNet>> {
+    let (varmap, _) = build_random(spec, device)?;
+    network_on_constants(spec, &varmap, device)
+}
+
+/// The network of `spec` on detached copies of `varmap`'s variables.
+pub fn network_on_constants(
+    spec: &ModelSpec,
+    varmap: &VarMap,
+    device: &Device,
+) -> Result<Box<dyn GraspNet>> {
+    let tensors = varmap
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect::<std::collections::HashMap<String, Tensor>>();
+    let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
+    Ok(build(spec, vb)?)
+}
+
 /// Trainable parameters of an architecture (BatchNorm buffers excluded).
 pub fn param_count(spec: &ModelSpec) -> Result<usize> {
     let vars = expected_vars(spec)?;
@@ -205,5 +231,23 @@ mod tests {
         assert!(first_mismatch(&exp, &found)
             .unwrap()
             .contains("'a.weight' [2, 3] is missing"));
+    }
+
+    #[test]
+    fn network_on_constants_computes_what_the_trainable_one_does() {
+        let dev = Device::Cpu;
+        let mut spec = ModelSpec::preset(super::super::Arch::GrConvNet3);
+        spec.input_size = 32;
+        let (varmap, trainable) = build_random(&spec, &dev).unwrap();
+        let constant = network_on_constants(&spec, &varmap, &dev).unwrap();
+        let x = Tensor::rand(-1f32, 1f32, (2, spec.in_channels(), 32, 32), &dev).unwrap();
+        let a = trainable.forward_t(&x, false).unwrap();
+        let b = constant.forward_t(&x, false).unwrap();
+        assert_eq!(b.pos.dims(), &[2, 1, 32, 32]);
+        for (p, q) in [(&a.pos, &b.pos), (&a.cos, &b.cos), (&a.width, &b.width)] {
+            let d = (p - q).unwrap().abs().unwrap().flatten_all().unwrap();
+            let max = d.max(0).unwrap().to_scalar::<f32>().unwrap();
+            assert!(max < 1e-4, "max difference {max}");
+        }
     }
 }

@@ -1,0 +1,323 @@
+//! 2-D convolution (PyTorch semantics, per-axis padding) on the fast kernels,
+//! with BatchNorm folding and fused epilogues at inference.
+
+use candle_core::{Module, ModuleT, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use super::{gelu_tanh, BatchNorm2d};
+use crate::kernels::{self, Act, Affine, ConvParams, PrepCache, Prepared};
+use crate::model::summary::{self, LayerRecord};
+
+/// Hyper-parameters of a 2-D convolution, PyTorch semantics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvSpec {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    /// (kernel height, kernel width)
+    pub kernel: (usize, usize),
+    pub stride: usize,
+    /// Zero padding (rows, cols); may differ per axis (1x5 / 5x1 "same" convs).
+    pub padding: (usize, usize),
+    pub dilation: usize,
+    pub groups: usize,
+    pub bias: bool,
+}
+
+impl ConvSpec {
+    /// Square kernel, stride 1, no padding, dilation 1, groups 1, with bias.
+    pub fn new(in_channels: usize, out_channels: usize, kernel: usize) -> Self {
+        ConvSpec {
+            in_channels,
+            out_channels,
+            kernel: (kernel, kernel),
+            stride: 1,
+            padding: (0, 0),
+            dilation: 1,
+            groups: 1,
+            bias: true,
+        }
+    }
+    pub fn kernel_hw(mut self, kh: usize, kw: usize) -> Self {
+        self.kernel = (kh, kw);
+        self
+    }
+    pub fn stride(mut self, s: usize) -> Self {
+        self.stride = s;
+        self
+    }
+    pub fn padding(mut self, p: usize) -> Self {
+        self.padding = (p, p);
+        self
+    }
+    pub fn padding_hw(mut self, ph: usize, pw: usize) -> Self {
+        self.padding = (ph, pw);
+        self
+    }
+    pub fn dilation(mut self, d: usize) -> Self {
+        self.dilation = d;
+        self
+    }
+    pub fn groups(mut self, g: usize) -> Self {
+        self.groups = g;
+        self
+    }
+    pub fn no_bias(mut self) -> Self {
+        self.bias = false;
+        self
+    }
+    /// "Same" padding for an odd kernel at stride 1: `dilation * (k - 1) / 2` per axis.
+    pub fn same(mut self) -> Self {
+        self.padding = (
+            self.dilation * (self.kernel.0 - 1) / 2,
+            self.dilation * (self.kernel.1 - 1) / 2,
+        );
+        self
+    }
+}
+
+/// `nn.Conv2d`: weight `[out, in/groups, kh, kw]`, bias `[out]`.
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    name: String,
+    spec: ConvSpec,
+    weight: Tensor,
+    bias: Option<Tensor>,
+    /// Eval-mode form with the following BatchNorm (if any) folded in.
+    fused: PrepCache,
+}
+
+impl Conv2d {
+    pub fn new(vb: VarBuilder, spec: ConvSpec) -> Result<Self> {
+        let (kh, kw) = spec.kernel;
+        if !spec.in_channels.is_multiple_of(spec.groups)
+            || !spec.out_channels.is_multiple_of(spec.groups)
+        {
+            candle_core::bail!(
+                "conv {}: channels not divisible by groups {}",
+                vb.prefix(),
+                spec.groups
+            )
+        }
+        let fan_in = (spec.in_channels / spec.groups) * kh * kw;
+        // PyTorch's default init (kaiming_uniform with a = sqrt(5)) is U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        let init = candle_nn::Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let weight = vb.get_with_hints(
+            (spec.out_channels, spec.in_channels / spec.groups, kh, kw),
+            "weight",
+            init,
+        )?;
+        let bias = if spec.bias {
+            Some(vb.get_with_hints(spec.out_channels, "bias", init)?)
+        } else {
+            None
+        };
+        Ok(Conv2d {
+            name: vb.prefix(),
+            spec,
+            weight,
+            bias,
+            fused: PrepCache::default(),
+        })
+    }
+
+    pub fn spec(&self) -> &ConvSpec {
+        &self.spec
+    }
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+}
+
+impl Conv2d {
+    fn params(&self) -> ConvParams {
+        ConvParams {
+            stride: self.spec.stride,
+            padding: self.spec.padding,
+            dilation: self.spec.dilation,
+        }
+    }
+
+    /// Report one call to the layer table (see [`summary`]), for callers that
+    /// compute this layer inside a fused kernel.
+    pub(crate) fn record(&self, x: &Tensor, y: &Tensor) -> Result<()> {
+        if !summary::recording() {
+            return Ok(());
+        }
+        let s = &self.spec;
+        let params = self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
+        let (_, _, oh, ow) = y.dims4()?;
+        let macs = s.out_channels * oh * ow * (s.in_channels / s.groups) * s.kernel.0 * s.kernel.1;
+        summary::record(LayerRecord::new(
+            &self.name,
+            "Conv2d",
+            x,
+            y,
+            params,
+            2 * macs as u64,
+        ));
+        Ok(())
+    }
+
+    /// Inference: `act(bn(conv(x))) + residual` in one pass, BatchNorm folded
+    /// into the weights (eval statistics). Takes the unfused layers where the
+    /// kernels do not apply or a layer table is being recorded.
+    pub fn forward_fused(
+        &self,
+        x: &Tensor,
+        bn: Option<&BatchNorm2d>,
+        act: Act,
+        residual: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let eligible = self.spec.groups == 1;
+        let (w, b, p) = (&self.weight, self.bias.as_ref(), self.params());
+        let pack = |aff: Option<&Affine>| Prepared::conv(w, b, p, aff);
+        let unfused = |x: &Tensor| self.forward(x);
+        fused_forward(
+            &self.fused,
+            eligible,
+            w,
+            b,
+            bn,
+            pack,
+            unfused,
+            x,
+            act,
+            residual,
+        )
+    }
+}
+
+/// The fused inference path both conv kinds share: fold BN into the packed
+/// weights once (cached while the weights are plain tensors) and run
+/// `act(bn(op(x))) + residual` in one pass; fall back to the unfused layers
+/// where the kernels do not apply or a layer table is being recorded.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn fused_forward(
+    cache: &PrepCache,
+    eligible: bool,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    bn: Option<&BatchNorm2d>,
+    pack: impl FnOnce(Option<&Affine>) -> Result<Option<Prepared>>,
+    unfused: impl FnOnce(&Tensor) -> Result<Tensor>,
+    x: &Tensor,
+    act: Act,
+    residual: Option<&Tensor>,
+) -> Result<Tensor> {
+    let prep = if summary::recording() || !eligible || !kernels::serves(&[x]) {
+        None
+    } else {
+        let mut src = vec![weight];
+        src.extend(bias);
+        src.extend(bn.map(|b| b.inner().running_mean()));
+        cache.get(&src, || {
+            let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
+            pack(aff.as_ref())
+        })?
+    };
+    match prep {
+        Some(p) => p.forward(x, act, residual),
+        None => {
+            let mut y = unfused(x)?;
+            if let Some(bn) = bn {
+                y = bn.forward_t(&y, false)?;
+            }
+            finish_unfused(y, act, residual)
+        }
+    }
+}
+
+/// The unfused tail of a fused layer: activation, then the residual.
+pub(super) fn finish_unfused(y: Tensor, act: Act, residual: Option<&Tensor>) -> Result<Tensor> {
+    let y = match act {
+        Act::None => y,
+        Act::Relu => y.relu()?,
+        Act::Gelu => gelu_tanh(&y)?,
+    };
+    match residual {
+        Some(r) => y + r,
+        None => Ok(y),
+    }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = kernels::conv2d(
+            x,
+            &self.weight,
+            self.bias.as_ref(),
+            &self.params(),
+            self.spec.groups,
+        )?;
+        if summary::recording() {
+            self.record(x, &y)?;
+        }
+        Ok(y)
+    }
+}
+
+/// Several convs over the same input (the four output heads) as one conv with
+/// their outputs stacked, one tensor per conv. Eval only (no autograd).
+pub fn forward_stacked(convs: &[&Conv2d], cache: &PrepCache, x: &Tensor) -> Result<Vec<Tensor>> {
+    let same = convs
+        .windows(2)
+        .all(|w| w[0].spec == w[1].spec && w[0].bias.is_some() == w[1].bias.is_some());
+    if summary::recording()
+        || !same
+        || convs.is_empty()
+        || convs[0].spec.groups != 1
+        || !kernels::serves(&[x])
+    {
+        return convs.iter().map(|c| c.forward(x)).collect();
+    }
+    let mut src: Vec<&Tensor> = convs.iter().map(|c| &c.weight).collect();
+    src.extend(convs.iter().filter_map(|c| c.bias.as_ref()));
+    let prep = cache.get(&src, || {
+        let w = Tensor::cat(&convs.iter().map(|c| &c.weight).collect::<Vec<_>>(), 0)?;
+        let b = match convs[0].bias {
+            Some(_) => Some(Tensor::cat(
+                &convs
+                    .iter()
+                    .filter_map(|c| c.bias.as_ref())
+                    .collect::<Vec<_>>(),
+                0,
+            )?),
+            None => None,
+        };
+        Prepared::conv(&w, b.as_ref(), convs[0].params(), None)
+    })?;
+    let Some(prep) = prep else {
+        return convs.iter().map(|c| c.forward(x)).collect();
+    };
+    let y = prep.forward(x, Act::None, None)?;
+    let mut outs = Vec::with_capacity(convs.len());
+    let mut at = 0;
+    for c in convs {
+        let n = c.spec.out_channels;
+        outs.push(y.narrow(1, at, n)?.contiguous()?);
+        at += n;
+    }
+    Ok(outs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+
+    #[test]
+    fn asymmetric_padding_keeps_size() {
+        let dev = Device::Cpu;
+        let vb = VarBuilder::zeros(DType::F32, &dev);
+        let conv = Conv2d::new(vb, ConvSpec::new(3, 4, 1).kernel_hw(1, 5).same()).unwrap();
+        let x = Tensor::zeros((2, 3, 9, 11), DType::F32, &dev).unwrap();
+        assert_eq!(conv.forward(&x).unwrap().dims(), &[2, 4, 9, 11]);
+    }
+}

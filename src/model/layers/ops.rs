@@ -1,0 +1,256 @@
+//! Linear, dropout (seeded), GELU, bilinear resize with a backward pass, and
+//! channel concatenation.
+
+use candle_core::{DType, Module, ModuleT, Result, Tensor, D};
+use candle_nn::VarBuilder;
+
+use crate::kernels;
+use crate::model::summary::{self, LayerRecord};
+
+/// `nn.Linear`: weight `[out, in]`, bias `[out]`.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    name: String,
+    inner: candle_nn::Linear,
+    params: usize,
+}
+
+impl Linear {
+    pub fn new(
+        vb: VarBuilder,
+        in_features: usize,
+        out_features: usize,
+        bias: bool,
+    ) -> Result<Self> {
+        let bound = 1.0 / (in_features as f64).sqrt();
+        let init = candle_nn::Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let name = vb.prefix();
+        let w = vb.get_with_hints((out_features, in_features), "weight", init)?;
+        let b = if bias {
+            Some(vb.get_with_hints(out_features, "bias", init)?)
+        } else {
+            None
+        };
+        let params = w.elem_count() + b.as_ref().map_or(0, |b| b.elem_count());
+        Ok(Linear {
+            name,
+            inner: candle_nn::Linear::new(w, b),
+            params,
+        })
+    }
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = self.inner.forward(x)?;
+        if summary::recording() {
+            let flops = 2 * (self.params as u64) * (x.elem_count() / x.dim(D::Minus1)?) as u64;
+            summary::record(LayerRecord::new(
+                &self.name,
+                "Linear",
+                x,
+                &y,
+                self.params,
+                flops,
+            ));
+        }
+        Ok(y)
+    }
+}
+
+/// Dropout that is the identity outside training (PyTorch `nn.Dropout`).
+///
+/// Masks come from a per-thread seeded source once [`set_dropout_seed`] has been
+/// called on the thread (training does, so a run is reproducible from its seed and
+/// a checkpoint can store [`dropout_state`]); otherwise from candle's unseeded RNG.
+#[derive(Clone, Copy, Debug)]
+pub struct Dropout {
+    pub p: f32,
+}
+
+thread_local! {
+    static DROPOUT_STATE: std::cell::Cell<Option<u64>> = const { std::cell::Cell::new(None) };
+}
+
+/// Seed (or, with `None`, unseed) this thread's dropout masks.
+pub fn set_dropout_seed(state: Option<u64>) {
+    DROPOUT_STATE.with(|s| s.set(state));
+}
+
+/// The state of this thread's seeded dropout source, to save in a checkpoint.
+pub fn dropout_state() -> Option<u64> {
+    DROPOUT_STATE.with(|s| s.get())
+}
+
+impl ModuleT for Dropout {
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !(train && self.p > 0.0) {
+            return Ok(x.clone());
+        }
+        let Some(state) = dropout_state() else {
+            return candle_nn::ops::dropout(x, self.p);
+        };
+        let mut rng = crate::rng::Rng::from_state(state);
+        let scale = 1.0 / (1.0 - self.p);
+        // Keep an element when its 24-bit uniform draw is >= p (probability 1 - p).
+        let threshold = (self.p as f64 * (1u64 << 24) as f64) as u64;
+        let mask: Vec<f32> = (0..x.elem_count())
+            .map(|_| {
+                if rng.next_u64() >> 40 >= threshold {
+                    scale
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        set_dropout_seed(Some(rng.state()));
+        let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+        x * mask
+    }
+}
+
+/// GELU with the tanh approximation (`nn.GELU(approximate="tanh")`).
+pub fn gelu_tanh(x: &Tensor) -> Result<Tensor> {
+    // candle's `gelu` (the tanh form too) runs single-threaded with a scalar tanh.
+    kernels::gelu(x)
+}
+
+/// Bilinear resize of `[N, C, H, W]` to `(out_h, out_w)`, PyTorch
+/// `F.interpolate(mode="bilinear")` semantics for either `align_corners`.
+///
+/// Written as two matrix products with interpolation matrices so that it has a
+/// backward pass (candle's `upsample_bilinear2d` has none) and batches cleanly.
+pub fn resize_bilinear(
+    x: &Tensor,
+    out_h: usize,
+    out_w: usize,
+    align_corners: bool,
+) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    if (h, w) == (out_h, out_w) {
+        return Ok(x.clone());
+    }
+    let dev = x.device();
+    let ah = Tensor::from_vec(interp_matrix(h, out_h, align_corners), (out_h, h), dev)?
+        .to_dtype(x.dtype())?;
+    let awt = Tensor::from_vec(interp_matrix(w, out_w, align_corners), (out_w, w), dev)?
+        .to_dtype(x.dtype())?
+        .t()?;
+    let flat = x.reshape((n * c, h, w))?;
+    // [out_h, h] x [nc, h, w] -> [nc, out_h, w]; then x [w, out_w] -> [nc, out_h, out_w]
+    let rows = ah.broadcast_left(n * c)?.matmul(&flat.contiguous()?)?;
+    let out = rows.broadcast_matmul(&awt.contiguous()?)?;
+    out.reshape((n, c, out_h, out_w))
+}
+
+/// Row-stochastic `[out, inp]` matrix of 1-D linear interpolation weights.
+fn interp_matrix(inp: usize, out: usize, align_corners: bool) -> Vec<f32> {
+    let mut m = vec![0f32; out * inp];
+    for o in 0..out {
+        let src = if align_corners {
+            if out > 1 {
+                o as f64 * (inp as f64 - 1.0) / (out as f64 - 1.0)
+            } else {
+                0.0
+            }
+        } else {
+            // Half-pixel centres, clamped at 0 as PyTorch does.
+            ((o as f64 + 0.5) * inp as f64 / out as f64 - 0.5).max(0.0)
+        };
+        let i0 = (src.floor() as usize).min(inp - 1);
+        let i1 = (i0 + 1).min(inp - 1);
+        let frac = (src - i0 as f64) as f32;
+        m[o * inp + i0] += 1.0 - frac;
+        m[o * inp + i1] += frac;
+    }
+    m
+}
+
+/// Concatenate along channels, checking spatial sizes agree (a silent broadcast
+/// here would be an architecture bug).
+pub fn cat_channels(xs: &[&Tensor]) -> Result<Tensor> {
+    Tensor::cat(xs, 1)
+}
+
+/// Convert any float dtype to f32 (weights are stored f32; this is a guard for
+/// callers that hand us f16/bf16 tensors).
+pub fn to_f32(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == DType::F32 {
+        Ok(x.clone())
+    } else {
+        x.to_dtype(DType::F32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn bilinear_align_corners_matches_pytorch_doc_example() {
+        // nn.UpsamplingBilinear2d(scale_factor=2)(arange(1,5).view(1,1,2,2)) from the PyTorch docs.
+        let x = Tensor::new(&[[[[1f32, 2.], [3., 4.]]]], &Device::Cpu).unwrap();
+        let y = resize_bilinear(&x, 4, 4, true).unwrap();
+        let got: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+        let want = [
+            1.0, 1.3333, 1.6667, 2.0, 1.6667, 2.0, 2.3333, 2.6667, 2.3333, 2.6667, 3.0, 3.3333,
+            3.0, 3.3333, 3.6667, 4.0,
+        ];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-4, "{got:?}");
+        }
+    }
+
+    #[test]
+    fn bilinear_half_pixel_matches_candle_forward() {
+        let x = Tensor::arange(0f32, 2.0 * 5.0 * 7.0, &Device::Cpu)
+            .unwrap()
+            .reshape((1, 2, 5, 7))
+            .unwrap();
+        let ours = resize_bilinear(&x, 10, 14, false).unwrap();
+        let theirs = x.upsample_bilinear2d(10, 14, false).unwrap();
+        let d = crate::model::max_abs_diff(&ours, &theirs).unwrap();
+        assert!(d < 1e-4, "max diff {d}");
+    }
+
+    #[test]
+    fn seeded_dropout_is_reproducible_and_scaled() {
+        let x = Tensor::ones((4, 1000), DType::F32, &Device::Cpu).unwrap();
+        let d = Dropout { p: 0.25 };
+        set_dropout_seed(Some(9));
+        let a: Vec<f32> = d
+            .forward_t(&x, true)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let after = dropout_state();
+        set_dropout_seed(Some(9));
+        let b: Vec<f32> = d
+            .forward_t(&x, true)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(a, b);
+        assert_eq!(dropout_state(), after);
+        let dropped = a.iter().filter(|&&v| v == 0.0).count() as f32 / a.len() as f32;
+        assert!((dropped - 0.25).abs() < 0.03, "dropped fraction {dropped}");
+        assert!(a.iter().all(|&v| v == 0.0 || (v - 1.0 / 0.75).abs() < 1e-6));
+        let eval: Vec<f32> = d
+            .forward_t(&x, false)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert!(eval.iter().all(|&v| v == 1.0));
+        set_dropout_seed(None);
+    }
+}
