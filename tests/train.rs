@@ -192,6 +192,13 @@ fn every_network_trains_a_step() {
             text.contains("[training]") && text.contains("seed = 0"),
             "{text}"
         );
+        // ... and the card read back keeps that provenance as a table.
+        let t = card
+            .training
+            .as_ref()
+            .expect("card has its [training] table");
+        assert_eq!(t.get("epochs").and_then(|v| v.as_integer()), Some(1));
+        assert_eq!(t.get("split").and_then(|v| v.as_str()), Some("object:1/2"));
     }
 }
 

@@ -35,6 +35,12 @@ pub struct ModelCard {
     pub licence: String,
     #[serde(default)]
     pub source: String,
+    /// How graspd trained these weights (data, split, epochs, steps, batch, lr,
+    /// seed, ...), as `graspd train` writes it: kept as a table so cards with
+    /// extra keys (the default model's `init`, say) survive a read and show in
+    /// `GET /v1/model`. Last, because TOML puts tables after plain keys.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<toml::Table>,
 }
 
 fn default_channel_size() -> usize {
@@ -58,6 +64,7 @@ impl ModelCard {
             training_data: String::new(),
             licence: String::new(),
             source: String::new(),
+            training: None,
         }
     }
 

@@ -59,3 +59,23 @@ pub fn needs_weights(what: &str) -> Error {
         "--weights is required for {what}: the embedded default model is MCFG-Net (full, RGB-D)"
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_card_carries_its_training_provenance() {
+        let card = card().unwrap();
+        let t = card
+            .training
+            .as_ref()
+            .expect("the default model's card has a [training] table");
+        for key in ["data", "split", "epochs", "steps", "batch_size", "seed"] {
+            assert!(t.contains_key(key), "missing {key} in {t:?}");
+        }
+        // The card survives a write and a read unchanged.
+        let again = ModelCard::from_toml_str(&card.to_toml(), NAME).unwrap();
+        assert_eq!(again, card);
+    }
+}

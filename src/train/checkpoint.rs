@@ -75,13 +75,11 @@ pub fn save_weights(
             .map(|a| format!(", val accuracy {a:.4}"))
             .unwrap_or_default()
     );
-    // ModelCard ignores unknown keys when read, so the structured provenance
-    // travels in its own table after the card's flat keys.
-    let table = toml::to_string_pretty(prov)
-        .map_err(|e| Error::Config(format!("model card provenance: {e}")))?;
-    let text = format!("{}\n[training]\n{table}", card.to_toml());
-    let cp = card_path(path);
-    std::fs::write(&cp, text).map_err(|e| Error::io(&cp, e))
+    card.training = Some(
+        toml::Table::try_from(prov)
+            .map_err(|e| Error::Config(format!("model card provenance: {e}")))?,
+    );
+    card.save(&card_path(path))
 }
 
 pub fn save_last(
