@@ -7,7 +7,10 @@
 # Trains one run per fold (graspd train --split KIND:F/K) into OUT_DIR/<dataset>-<kind>-<F>,
 # then prints per-fold validation accuracy (last epoch and best epoch, from each
 # run's log.csv) and the mean over folds. A fold whose log already has EPOCHS rows
-# is not trained again, so the script can be re-run after an interruption.
+# is not trained again, so the script can be re-run after an interruption (a
+# fold cut short resumes from its last checkpoint). FOLDS="2 4" trains only those
+# folds, so two processes can share the folds of one table; the table lists
+# every fold found in OUT_DIR.
 set -euo pipefail
 out=${1:?usage: tools/kfold.sh OUT_DIR}
 BIN=${BIN:-target/release/graspd}
@@ -18,11 +21,12 @@ EPOCHS=${EPOCHS:-10}
 BATCH=${BATCH:-8}
 THREADS=${THREADS:-2}
 SPLITS=${SPLITS:-"cornell:image cornell:object jacquard:object"}
+FOLDS=${FOLDS:-$(seq -s ' ' 0 $((K - 1)))}
 EXTRA=${EXTRA:-}
 mkdir -p "$out"
 for s in $SPLITS; do
   ds=${s%%:*}; kind=${s##*:}
-  for ((f = 0; f < K; f++)); do
+  for f in $FOLDS; do
     run="$out/$ds-$kind-$f"
     if [[ -f $run/log.csv ]] && (( $(tail -n +2 "$run/log.csv" | wc -l) >= EPOCHS )); then
       continue
