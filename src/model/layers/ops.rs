@@ -221,23 +221,14 @@ mod tests {
     fn seeded_dropout_is_reproducible_and_scaled() {
         let x = Tensor::ones((4, 1000), DType::F32, &Device::Cpu).unwrap();
         let d = Dropout { p: 0.25 };
-        set_dropout_seed(Some(9));
-        let a: Vec<f32> = d
-            .forward_t(&x, true)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let seeded_train_pass = || -> Vec<f32> {
+            set_dropout_seed(Some(9));
+            let y = d.forward_t(&x, true).unwrap();
+            y.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        let a = seeded_train_pass();
         let after = dropout_state();
-        set_dropout_seed(Some(9));
-        let b: Vec<f32> = d
-            .forward_t(&x, true)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let b = seeded_train_pass();
         assert_eq!(a, b);
         assert_eq!(dropout_state(), after);
         let dropped = a.iter().filter(|&&v| v == 0.0).count() as f32 / a.len() as f32;
