@@ -309,3 +309,85 @@ fn winograd_layers_match_stock_convs() {
         assert!(d < 1e-5, "case {i} (k {k}, transposed {transposed}): {d}");
     }
 }
+
+/// candle-nn's train-mode BatchNorm (the reference) with the given affine parameters.
+fn stock_bn_train(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
+    let c = gamma.dim(0)?;
+    let bn = candle_nn::BatchNorm::new(
+        c,
+        Tensor::zeros(c, candle_core::DType::F32, &Device::Cpu)?,
+        Tensor::ones(c, candle_core::DType::F32, &Device::Cpu)?,
+        gamma.clone(),
+        beta.clone(),
+        1e-5,
+    )?;
+    let y = bn.forward_train(x)?;
+    Ok((y, bn.running_mean().clone(), bn.running_var().clone()))
+}
+
+#[test]
+fn batch_norm_train_matches_candle_forward_gradients_and_running_stats() {
+    use candle_core::ModuleT;
+    let ours = |x: &Tensor, g: &Tensor, b: &Tensor| {
+        kernels::batch_norm_train(x, g, b, 1e-5).map(|(y, _)| y)
+    };
+    let theirs = |x: &Tensor, g: &Tensor, b: &Tensor| stock_bn_train(x, g, b).map(|(y, ..)| y);
+    // Odd planes, batch 1 and 8, a one-pixel plane, and an offset mean (the
+    // two-pass variance must not lose it to cancellation).
+    for (i, shape) in [[1, 5, 7, 9], [8, 3, 13, 11], [2, 16, 28, 28], [8, 4, 1, 1]]
+        .iter()
+        .enumerate()
+    {
+        let c = shape[1];
+        let worst = compare(shape, &[c], c, &ours, &theirs, 90 + i as u64 * 10);
+        println!("batch norm {shape:?}: worst relative difference {worst:.2e}");
+    }
+
+    // The layer: running statistics after two train-mode steps, as candle-nn's.
+    let varmap = candle_nn::VarMap::new();
+    let vb = candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu);
+    let layer = graspd::model::layers::BatchNorm2d::new(vb, 6).unwrap();
+    let gamma = (rand(&[6], 3) + 1.5).unwrap();
+    let beta = rand(&[6], 4);
+    for (name, v) in varmap.data().lock().unwrap().iter() {
+        let t = match name.as_str() {
+            "weight" => gamma.clone(),
+            "bias" => beta.clone(),
+            _ => continue,
+        };
+        v.set(&t).unwrap();
+    }
+    let reference = candle_nn::BatchNorm::new(
+        6,
+        Tensor::zeros(6, candle_core::DType::F32, &Device::Cpu).unwrap(),
+        Tensor::ones(6, candle_core::DType::F32, &Device::Cpu).unwrap(),
+        gamma,
+        beta,
+        1e-5,
+    )
+    .unwrap();
+    for step in 0..2u64 {
+        let x = ((rand(&[3, 6, 9, 10], 200 + step) * 3.0).unwrap() + 5.0).unwrap();
+        let y1 = layer.forward_t(&x, true).unwrap();
+        let y2 = reference.forward_train(&x).unwrap();
+        assert!(rel_diff(&y1, &y2) < 1e-5, "y step {step}");
+    }
+    let inner = layer.inner();
+    let dm = rel_diff(inner.running_mean(), reference.running_mean());
+    let dv = rel_diff(inner.running_var(), reference.running_var());
+    assert!(
+        dm < 1e-6 && dv < 1e-6,
+        "running mean {dm}, running var {dv}"
+    );
+    // Eval mode uses the updated statistics.
+    let x = rand(&[2, 6, 5, 5], 300);
+    let e = rel_diff(
+        &layer.forward_t(&x, false).unwrap(),
+        &reference.forward_t(&x, false).unwrap(),
+    );
+    assert!(e < 1e-5, "eval after training {e}");
+}

@@ -11,6 +11,7 @@
 //! other dtypes, shapes the engine does not plan) takes candle's stock ops.
 //! All parallel work runs on the rayon global pool.
 
+mod batch_norm;
 pub mod conv;
 mod depthwise;
 pub mod eltwise;
@@ -24,6 +25,7 @@ use std::sync::{Arc, OnceLock};
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor, D};
 
+pub use batch_norm::{batch_norm_train, BatchStats};
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
 use engine::Packed;

@@ -1,8 +1,9 @@
 //! BatchNorm2d with PyTorch key names, recorded for `model-info`.
 
-use candle_core::{ModuleT, Result, Tensor};
+use candle_core::{ModuleT, Result, Tensor, Var};
 use candle_nn::{BatchNormConfig, VarBuilder};
 
+use crate::kernels;
 use crate::model::summary::{self, LayerRecord};
 
 /// `nn.BatchNorm2d` (eps 1e-5, momentum 0.1): keys weight, bias, running_mean, running_var.
@@ -32,11 +33,34 @@ impl BatchNorm2d {
     pub fn inner(&self) -> &candle_nn::BatchNorm {
         &self.inner
     }
+
+    /// Train mode through the one-op kernel; the running statistics are
+    /// updated as candle-nn and PyTorch do (momentum 0.1, unbiased variance).
+    fn forward_train_fused(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor) -> Result<Tensor> {
+        let (y, stats) = kernels::batch_norm_train(x, gamma, beta, self.inner.eps())?;
+        let m = self.inner.momentum();
+        let unbiased = stats.count as f64 / (stats.count as f64 - 1.0);
+        let dev = x.device();
+        let mean = Tensor::from_vec(stats.mean, self.channels, dev)?;
+        let var = Tensor::from_vec(stats.var, self.channels, dev)?;
+        // The inner BatchNorm holds its running statistics as `Var`s, so
+        // `from_tensor` hands back those same variables, not copies.
+        let running_mean = Var::from_tensor(self.inner.running_mean())?;
+        let running_var = Var::from_tensor(self.inner.running_var())?;
+        running_mean.set(&((running_mean.as_tensor() * (1.0 - m))? + (mean * m)?)?)?;
+        running_var.set(&((running_var.as_tensor() * (1.0 - m))? + (var * (m * unbiased))?)?)?;
+        Ok(y)
+    }
 }
 
 impl ModuleT for BatchNorm2d {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let y = self.inner.forward_t(x, train)?;
+        let y = match self.inner.weight_and_bias() {
+            Some((gamma, beta)) if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) => {
+                self.forward_train_fused(x, gamma, beta)?
+            }
+            _ => self.inner.forward_t(x, train)?,
+        };
         if summary::recording() {
             let flops = 2 * x.elem_count() as u64;
             summary::record(LayerRecord::new(
