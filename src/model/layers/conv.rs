@@ -214,9 +214,17 @@ pub(super) fn fused_forward(
     let prep = if summary::recording() || !eligible || !kernels::serves(&[x]) {
         None
     } else {
+        // What decides whether the packed form may be kept: the conv's weights
+        // and BatchNorm's affine parameters, which are `Var`s exactly when the
+        // network is being trained. BatchNorm's running statistics are no
+        // signal: candle-nn always wraps them in `Var`s (so train mode can
+        // update them), loaded or not, and counting them made every BN layer
+        // refold and repack its weights on every inference forward.
         let mut src = vec![weight];
         src.extend(bias);
-        src.extend(bn.map(|b| b.inner().running_mean()));
+        if let Some((gamma, beta)) = bn.and_then(|b| b.inner().weight_and_bias()) {
+            src.extend([gamma, beta]);
+        }
         cache.get(&src, || {
             let aff = bn.map(|b| Affine::from_bn(b.inner())).transpose()?;
             pack(aff.as_ref())
@@ -319,5 +327,38 @@ mod tests {
         let conv = Conv2d::new(vb, ConvSpec::new(3, 4, 1).kernel_hw(1, 5).same()).unwrap();
         let x = Tensor::zeros((2, 3, 9, 11), DType::F32, &dev).unwrap();
         assert_eq!(conv.forward(&x).unwrap().dims(), &[2, 4, 9, 11]);
+    }
+
+    /// Loaded weights are folded and packed once; trainable ones on every call
+    /// (an optimizer step changes them). BatchNorm's running statistics are
+    /// `Var`s either way, so they must not decide it.
+    #[test]
+    fn fused_conv_bn_keeps_its_packed_weights_only_when_they_are_constants() {
+        let dev = Device::Cpu;
+        let x = Tensor::rand(-1f32, 1f32, (1, 3, 8, 8), &dev).unwrap();
+        let layers = |vb: VarBuilder| {
+            let conv = Conv2d::new(vb.pp("conv"), ConvSpec::new(3, 4, 3).same()).unwrap();
+            let bn = BatchNorm2d::new(vb.pp("bn"), 4).unwrap();
+            (conv, bn)
+        };
+        let varmap = candle_nn::VarMap::new();
+        let (conv, bn) = layers(VarBuilder::from_varmap(&varmap, DType::F32, &dev));
+        conv.forward_fused(&x, Some(&bn), Act::Gelu, None).unwrap();
+        assert_eq!(format!("{:?}", conv.fused), "PrepCache(empty)");
+
+        let tensors: std::collections::HashMap<String, Tensor> = varmap
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+            .collect();
+        let (conv, bn) = layers(VarBuilder::from_tensors(tensors, DType::F32, &dev));
+        assert!(bn.inner().running_mean().is_variable());
+        let y1 = conv.forward_fused(&x, Some(&bn), Act::Gelu, None).unwrap();
+        assert_eq!(format!("{:?}", conv.fused), "PrepCache(ready)");
+        let y2 = conv.forward_fused(&x, Some(&bn), Act::Gelu, None).unwrap();
+        let d = (y1 - y2).unwrap().abs().unwrap().max_all().unwrap();
+        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0);
     }
 }
