@@ -285,6 +285,48 @@ fn cli_train_end_to_end() {
             .join(",")
             .as_str()
     ));
+    // A fine-tuning run on part of the data: its card names the weights it
+    // started from (with their card's source) and how many frames it used.
+    let tuned = common::temp_dir("train", "cli-tuned");
+    let start = out.join("epoch_002.safetensors");
+    let o = run(
+        &[
+            "--out",
+            tuned.to_str().unwrap(),
+            "--weights",
+            start.to_str().unwrap(),
+            "--limit",
+            "2",
+        ],
+        "1",
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let card = graspd::model::ModelCard::for_weights(
+        graspd::model::Arch::Ggcnn,
+        &tuned.join("last.safetensors"),
+    )
+    .unwrap();
+    let t = card.training.expect("[training] table");
+    let init = t.get("init").and_then(|v| v.as_str()).unwrap_or_default();
+    assert!(
+        init.contains("epoch_002.safetensors (graspd train: 2 epochs"),
+        "{init}"
+    );
+    let data = t.get("data").and_then(|v| v.as_array()).unwrap();
+    assert_eq!(data.len(), 1);
+    assert!(
+        data[0]
+            .as_str()
+            .unwrap()
+            .ends_with("(4 frames), first 2 used"),
+        "{data:?}"
+    );
+    assert!(
+        card.training_data.ends_with("first 2 used"),
+        "{}",
+        card.training_data
+    );
+
     // Bad input is a clear error with exit code 2, not a panic.
     let o = run(
         &[

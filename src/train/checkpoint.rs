@@ -45,6 +45,9 @@ pub struct Provenance {
     pub seed: u64,
     pub augment: bool,
     pub input_geometry: String,
+    /// The weights the run started from (`--weights`) and their card's
+    /// `source`, when it did not start from a fresh initialisation.
+    pub init: Option<String>,
     pub val_accuracy: Option<f64>,
     pub train_loss: Option<f64>,
 }

@@ -102,6 +102,17 @@ pub fn train(
         },
     )?;
     let data: Vec<String> = sources.iter().map(|s| s.describe()).collect();
+    // The card says how much of each dataset was used; the fingerprint keeps
+    // the plain descriptions (and the limit separately), so runs started
+    // before the card said this still resume.
+    let data_used: Vec<String> = sources
+        .iter()
+        .zip(&data)
+        .map(|(src, d)| match cfg.limit {
+            Some(l) if l < src.len() => format!("{d}, first {l} used"),
+            _ => d.clone(),
+        })
+        .collect();
     let fingerprint = format!(
         "{} input {} batch {} base_lr {} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]",
         spec.id(),
@@ -151,7 +162,7 @@ pub fn train(
         &mut state,
         &train_items,
         &val_items,
-        data,
+        data_used,
     );
     set_dropout_seed(previous_dropout);
     let seconds_per_step = result?;
@@ -163,6 +174,16 @@ pub fn train(
         history: state.history,
         seconds_per_step,
     })
+}
+
+/// `--weights` as the card records it: the file and, when a card lies next
+/// to it, that card's `source` (so a chain of fine-tunings stays traceable).
+fn describe_init(weights: &std::path::Path) -> String {
+    let name = weights.display();
+    match crate::model::ModelCard::load_toml(&crate::model::card::card_path(weights)) {
+        Ok(card) if !card.source.is_empty() => format!("{name} ({})", card.source),
+        _ => name.to_string(),
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -180,6 +201,7 @@ fn run_epochs(
     data: Vec<String>,
 ) -> Result<f64> {
     let spec = &cfg.spec;
+    let init = cfg.init_weights.as_deref().map(describe_init);
     let mut progress = Progress::new(cfg.progress);
     let mut seconds_per_step = 0.0;
     for epoch in state.epochs_done..cfg.epochs {
@@ -278,6 +300,7 @@ fn run_epochs(
             input_geometry:
                 "cornell: crop of the input size around the grasps; jacquard: whole frame resized"
                     .into(),
+            init: init.clone(),
             val_accuracy,
             train_loss: Some(record.loss),
         };
