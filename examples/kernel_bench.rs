@@ -12,7 +12,6 @@
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use std::collections::HashMap;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
@@ -64,13 +63,7 @@ fn net(which: &str, batch: usize, reps: usize) {
     let dev = Device::Cpu;
     let (vm, _) = build_random(&spec, &dev).unwrap();
     // Plain tensors, as a loaded weights file gives (variables are refolded per call).
-    let tensors: HashMap<String, Tensor> = vm
-        .data()
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
-        .collect();
+    let tensors = graspd::model::weights::constants_of(&vm).unwrap();
     let net = build(&spec, VarBuilder::from_tensors(tensors, DType::F32, &dev)).unwrap();
     let x = Tensor::randn(0f32, 1.0, (batch, spec.in_channels(), 224, 224), &dev).unwrap();
     let (ms, cpu) = best_ms(reps, || {

@@ -2,7 +2,7 @@
 //! declares (names and shapes, first mismatch named), then build the network
 //! on it.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
@@ -49,15 +49,20 @@ pub fn network_on_constants(
     varmap: &VarMap,
     device: &Device,
 ) -> Result<Box<dyn GraspNet>> {
-    let tensors = varmap
+    let vb = VarBuilder::from_tensors(constants_of(varmap)?, DType::F32, device);
+    Ok(build(spec, vb)?)
+}
+
+/// A variable map's current values as plain tensors (what a loaded weights
+/// file gives), keyed by name.
+pub fn constants_of(varmap: &VarMap) -> candle_core::Result<HashMap<String, Tensor>> {
+    Ok(varmap
         .data()
         .lock()
         .map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?
         .iter()
         .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
-        .collect::<std::collections::HashMap<String, Tensor>>();
-    let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
-    Ok(build(spec, vb)?)
+        .collect())
 }
 
 /// Trainable parameters of an architecture (BatchNorm buffers excluded).
@@ -200,7 +205,7 @@ pub fn load_network_bytes(
     let tensors = tensors
         .into_iter()
         .map(|(k, t)| Ok((k, t.to_dtype(DType::F32)?)))
-        .collect::<Result<std::collections::HashMap<String, Tensor>>>()?;
+        .collect::<Result<HashMap<String, Tensor>>>()?;
     let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
     Ok(build(spec, vb)?)
 }

@@ -346,13 +346,7 @@ mod tests {
         conv.forward_fused(&x, Some(&bn), Act::Gelu, None).unwrap();
         assert_eq!(format!("{:?}", conv.fused), "PrepCache(empty)");
 
-        let tensors: std::collections::HashMap<String, Tensor> = varmap
-            .data()
-            .lock()
-            .unwrap()
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
-            .collect();
+        let tensors = crate::model::weights::constants_of(&varmap).unwrap();
         let (conv, bn) = layers(VarBuilder::from_tensors(tensors, DType::F32, &dev));
         assert!(bn.inner().running_mean().is_variable());
         let y1 = conv.forward_fused(&x, Some(&bn), Act::Gelu, None).unwrap();
