@@ -81,7 +81,13 @@ fn net(which: &str, batch: usize, reps: usize) {
 fn layers(batch: usize, reps: usize) {
     let dev = Device::Cpu;
     let r = |s: &[usize]| Tensor::randn(0f32, 0.1, s, &dev).unwrap();
+    // `KB_ONLY=name` times that layer alone (for profiling one shape).
+    let only = std::env::var("KB_ONLY").ok();
+    let skip = |n: &str| only.as_deref().is_some_and(|o| o != n);
     let conv = |n: &str, c, o, k: (usize, usize), s, p: (usize, usize), d, hw: usize| {
+        if skip(n) {
+            return;
+        }
         let prep = Prepared::conv(
             &r(&[o, c, k.0, k.1]),
             Some(&r(&[o])),
@@ -111,6 +117,9 @@ fn layers(batch: usize, reps: usize) {
         );
     };
     let convt = |n: &str, c, o, k, s, p, hw: usize| {
+        if skip(n) {
+            return;
+        }
         let prep = Prepared::conv_t(
             &r(&[c, o, k, k]),
             Some(&r(&[o])),
@@ -147,6 +156,14 @@ fn layers(batch: usize, reps: usize) {
     convt("dec1 4x4s2", 256, 128, 4, 2, 1, 56);
     convt("dec2 4x4s2", 256, 64, 4, 2, 1, 112);
     convt("dec3 9x9", 64, 32, 9, 1, 4, 224);
+    // GR-ConvNet3 ch16 / ch32.
+    conv("gr16 res", 64, 64, (3, 3), 1, (1, 1), 1, 56);
+    conv("gr32 res", 128, 128, (3, 3), 1, (1, 1), 1, 56);
+    conv("gr16 conv1", 4, 16, (9, 9), 1, (4, 4), 1, 224);
+    conv("gr32 conv3", 64, 128, (4, 4), 2, (1, 1), 1, 112);
+    convt("gr16 ct3 9x9", 16, 16, 9, 1, 4, 224);
+    convt("gr32 ct3 9x9", 32, 32, 9, 1, 4, 224);
+    convt("gr32 ct1", 128, 64, 4, 2, 1, 56);
 }
 
 fn main() {

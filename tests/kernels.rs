@@ -255,9 +255,10 @@ fn fused_conv_bn_act_residual_matches_unfused() {
     }
 }
 
-/// The Winograd path (stride-1 9x9 layers with enough channel pairs) against
-/// candle's stock ops, with BN, activation and a residual fused, on sizes that
-/// are not multiples of the 3x3 tile; a 3x3 layer stays on the direct engine.
+/// The Winograd path (stride-1 9x9 layers with enough channel pairs, 3x3
+/// layers of at least 128 x 128) against candle's stock ops, with BN,
+/// activation and a residual fused, on sizes that are not multiples of the 3x3
+/// tile; narrower 3x3 layers stay on the direct engine.
 #[test]
 fn winograd_layers_match_stock_convs() {
     use candle_core::ModuleT;
@@ -267,6 +268,11 @@ fn winograd_layers_match_stock_convs() {
         (3, 33, 32, 9, 4, 10, 14, false),
         (2, 32, 40, 9, 0, 13, 12, false),
         (1, 64, 64, 3, 1, 13, 11, true),
+        // 3x3 on Winograd: several tile chunks per image (the second case has
+        // 2 x 19 x 13 tiles), partial tile rows, and no padding.
+        (2, 128, 136, 3, 1, 56, 37, false),
+        (1, 256, 128, 3, 1, 20, 23, true),
+        (1, 130, 129, 3, 0, 11, 9, false),
     ];
     for (i, (n, cin, cout, k, pad, h, w, transposed)) in cases.into_iter().enumerate() {
         let seed = 60 + 10 * i as u64;
@@ -295,7 +301,8 @@ fn winograd_layers_match_stock_convs() {
                 kernels::stock_conv2d(&x, &wt, Some(&b), &p, 1).unwrap(),
             )
         };
-        let wino = k == 9 && std::env::var("GRASPD_WINOGRAD").map_or(true, |v| v != "off");
+        let wide = k == 9 || cin * cout >= 128 * 128;
+        let wino = wide && std::env::var("GRASPD_WINOGRAD").map_or(true, |v| v != "off");
         assert_eq!(
             format!("{prep:?}").contains("winograd"),
             wino,

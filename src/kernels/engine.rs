@@ -196,7 +196,21 @@ impl Packed {
     ) -> Packed {
         // The tile kernel reads each channel's rows in place: with many
         // channels and few taps per row the GEMM's packed panels win.
-        if micro::available() && kc <= 64 {
+        Self::with_tile_limit(m, kc, kh, kw, 64, get)
+    }
+
+    /// [`Packed::new`] that takes the tile kernel up to `max_kc` channels
+    /// (where AVX-512 is there): for operands that are small and cache-resident
+    /// anyway, where the GEMM's per-call packing would cost more than it saves.
+    pub fn with_tile_limit(
+        m: usize,
+        kc: usize,
+        kh: usize,
+        kw: usize,
+        max_kc: usize,
+        get: impl Fn(usize, usize, usize, usize) -> f32,
+    ) -> Packed {
+        if micro::available() && kc <= max_kc {
             return Packed {
                 m,
                 kc,

@@ -1,6 +1,6 @@
 //! Winograd F(3x3, 3x3) for stride-1, undilated convs whose kernel side is a
-//! multiple of 3; graspd turns it on only where it measured faster, the 9x9
-//! layers (see [`Winograd::eligible`]).
+//! multiple of 3; graspd turns it on only where it measured faster: the 9x9
+//! layers and the wide 3x3 ones (see [`Winograd::eligible`]).
 //!
 //! Every 3x3 output tile comes from a 5x5 input tile: `Y = A^T [U . V] A`
 //! with `U = G g G^T` (weights, once at load) and `V = B^T d B` (input), 25
@@ -25,6 +25,7 @@ use rayon::prelude::*;
 
 use super::eltwise::{finish_row, Act};
 use super::engine::{self, Epilogue, Geom, Packed, SyncPtr};
+use super::micro;
 
 const T: usize = 5;
 const XI: usize = T * T;
@@ -76,7 +77,16 @@ impl Winograd {
     ) -> bool {
         static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         let off = *OFF.get_or_init(|| std::env::var("GRASPD_WINOGRAD").is_ok_and(|v| v == "off"));
-        !off && stride == 1 && dilation == 1 && k == (9, 9) && cin * cout >= 1024
+        // Measured with `kernel_bench layers` (2 threads, batch 1): 9x9 wins from
+        // 32 x 32 channels; 3x3 wins at 256 x 256 (14.5 -> 10.0 ms) and 128 x 128
+        // (4.2 -> 3.8 ms) but loses at 64 x 64 and 48 x 48, where the
+        // transforms cost more than the products they save.
+        let wins = match k {
+            (9, 9) => cin * cout >= 1024,
+            (3, 3) => cin * cout >= 128 * 128,
+            _ => false,
+        };
+        !off && stride == 1 && dilation == 1 && wins
     }
 
     /// The transformed weights of a layer where [`Winograd::eligible`] holds,
@@ -137,16 +147,38 @@ impl Winograd {
         let points = (0..XI)
             .map(|xi| {
                 let w = &u[xi * m * kc * qq..][..m * kc * qq];
-                Packed::new(m, kc, q, q, |mi, c, a, b| w[(mi * kc + c) * qq + a * q + b])
+                let get = |mi, c, a, b| w[(mi * kc + c) * qq + a * q + b];
+                // 3x3 layers multiply band-sized, cache-resident blocks per point
+                // (see `forward_banded`): the tile kernel at any width.
+                let limit = if q == 1 { usize::MAX } else { 64 };
+                Packed::with_tile_limit(m, kc, q, q, limit, get)
             })
             .collect();
         Winograd { q, m, kc, points }
     }
 
     /// `out = act(conv(x) + bias) + residual` for engine geometry `g` (see
-    /// [`Winograd::fits`]); `out` is `[n, m, gh, gw]`. One image at a time,
-    /// so the transformed buffers stay a few tens of megabytes.
+    /// [`Winograd::fits`]); `out` is `[n, m, gh, gw]`.
     pub fn forward(
+        &self,
+        x: &[f32],
+        g: &Geom,
+        out: &mut [f32],
+        bias: &[f32],
+        act: Act,
+        residual: Option<&[f32]>,
+    ) {
+        if self.q == 1 {
+            self.forward_banded(x, g, out, bias, act, residual)
+        } else {
+            self.forward_planes(x, g, out, bias, act, residual)
+        }
+    }
+
+    /// Larger kernels (`q > 1`): each Winograd point is a `q x q` conv over the
+    /// whole tile grid, so whole transformed planes go through the engine. One
+    /// image at a time, so the transformed buffers stay a few tens of megabytes.
+    fn forward_planes(
         &self,
         x: &[f32],
         g: &Geom,
@@ -177,9 +209,26 @@ impl Winograd {
             gw: tx,
         };
         let img_len = g.c * g.h * g.w;
+        let out_len = self.m * g.gh * g.gw;
         for n in 0..g.n {
             let img = &x[n * img_len..][..img_len];
-            self.transform_input(img, g, &mut v, (iy, ix));
+            let vp = SyncPtr(v.as_mut_ptr());
+            (0..self.kc * iy).into_par_iter().for_each(|t| {
+                let (c, i) = (t / iy, t % iy);
+                // SAFETY: each (c, i) row of every point's plane is this task's only.
+                unsafe {
+                    input_row(
+                        img,
+                        g,
+                        c,
+                        i,
+                        0..ix,
+                        vp,
+                        self.kc * plane_in,
+                        c * plane_in + i * ix,
+                    )
+                };
+            });
             for (xi, w) in self.points.iter().enumerate() {
                 let epi = Collect {
                     dst: SyncPtr(mm[xi * self.m * plane_out..].as_mut_ptr()),
@@ -188,147 +237,295 @@ impl Winograd {
                 };
                 engine::forward(&v[xi * self.kc * plane_in..], &grid, w, &epi);
             }
-            let res = residual.map(|r| &r[n * self.m * g.gh * g.gw..][..self.m * g.gh * g.gw]);
-            let dst = &mut out[n * self.m * g.gh * g.gw..][..self.m * g.gh * g.gw];
-            self.transform_output(&mm, g, dst, (ty, tx), bias, act, res);
+            let res = residual.map(|r| &r[n * out_len..][..out_len]);
+            let op = SyncPtr(out[n * out_len..].as_mut_ptr());
+            (0..self.m * ty).into_par_iter().for_each(|t| {
+                let (o, i) = (t / ty, t % ty);
+                let at = |xi: usize| &mm[(xi * self.m + o) * plane_out + i * tx..][..tx];
+                // SAFETY: output rows 3i..3i+3 of channel o are this task's only.
+                unsafe { output_rows(at, g, o, i, 0..tx, op, bias[o], act, res) };
+            });
         }
     }
 
-    /// `V[xi][c][i][j] = (B^T d B)[xi]` of the 5x5 tile at padded `(3i, 3j)`.
-    /// Rows are split by column phase first, so every pass below runs over
-    /// contiguous tile columns `j` (vectorised) instead of strided gathers.
-    fn transform_input(&self, img: &[f32], g: &Geom, v: &mut [f32], (iy, ix): (usize, usize)) {
-        let plane_in = iy * ix;
-        let vp = SyncPtr(v.as_mut_ptr());
-        (0..self.kc * iy).into_par_iter().for_each(|t| {
-            let (c, i) = (t / iy, t % iy);
-            let src = &img[c * g.h * g.w..][..g.h * g.w];
-            // ph[r][k][j] = padded row 3i + r at column 3j + k (k < 3; j <= ix):
-            // each padded row is copied whole, then split by column phase.
-            let len = 3 * (ix + 1);
-            let mut padded = vec![0f32; len];
-            let mut ph = vec![0f32; T * 3 * (ix + 1)];
-            // Padded columns j with 0 <= j - left < w.
-            let j0 = g.left.max(0) as usize;
-            let x0 = (-g.left).max(0) as usize;
-            let span = if j0 < len && x0 < g.w {
-                (len - j0).min(g.w - x0)
-            } else {
-                0
-            };
-            for r in 0..T {
-                let y = (3 * i + r) as isize - g.top;
-                if y < 0 || y >= g.h as isize {
-                    continue;
-                }
-                let row = &src[y as usize * g.w..][..g.w];
-                padded.fill(0.0);
-                padded[j0..j0 + span].copy_from_slice(&row[x0..x0 + span]);
-                let (p0, rest) = ph[r * 3 * (ix + 1)..][..3 * (ix + 1)].split_at_mut(ix + 1);
-                let (p1, p2) = rest.split_at_mut(ix + 1);
-                for (j, t) in padded.chunks_exact(3).enumerate() {
-                    p0[j] = t[0];
-                    p1[j] = t[1];
-                    p2[j] = t[2];
+    /// 3x3 kernels (`q = 1`): each point is a plain `m x kc` matrix product over
+    /// the tiles. The batch's tiles, row-major over images and tile rows, are cut
+    /// into chunks of whole tile-kernel widths (48 columns: no mostly-masked
+    /// tiles on narrow layers); each chunk goes through input transform, the 25
+    /// products and output transform in one task, so its transformed tiles (25/9
+    /// of the input) stay in cache instead of making three trips through memory.
+    fn forward_banded(
+        &self,
+        x: &[f32],
+        g: &Geom,
+        out: &mut [f32],
+        bias: &[f32],
+        act: Act,
+        residual: Option<&[f32]>,
+    ) {
+        let (ty, tx) = (g.gh.div_ceil(3), g.gw.div_ceil(3));
+        let (m, kc) = (self.m, self.kc);
+        let tiles = g.n * ty * tx;
+        let per_tile = 4 * XI * (m + kc);
+        let chunk = ((1usize << 20) / per_tile / micro::NR).max(1) * micro::NR;
+        let img_len = g.c * g.h * g.w;
+        let out_len = m * g.gh * g.gw;
+        let op = SyncPtr(out.as_mut_ptr());
+        (0..tiles.div_ceil(chunk)).into_par_iter().for_each(|t| {
+            let t0 = t * chunk;
+            let cols = chunk.min(tiles - t0);
+            // The chunk's pieces of tile rows: (image, tile row, first j, end j, column).
+            let mut pieces = Vec::new();
+            let mut at = t0;
+            while at < t0 + cols {
+                let (n, rest) = (at / (ty * tx), at % (ty * tx));
+                let (i, j) = (rest / tx, rest % tx);
+                let end = tx.min(j + t0 + cols - at);
+                pieces.push((n, i, j, end, at - t0));
+                at += end - j;
+            }
+            // v: [xi][c][cols] transformed input, mm: [xi][m][cols] products.
+            let mut v = vec![0f32; XI * kc * cols];
+            let mut mm = vec![0f32; XI * m * cols];
+            let vp = SyncPtr(v.as_mut_ptr());
+            for c in 0..kc {
+                for &(n, i, ja, jb, col) in &pieces {
+                    let img = &x[n * img_len..][..img_len];
+                    // SAFETY: each (c, piece) writes its own columns of v.
+                    unsafe { input_row(img, g, c, i, ja..jb, vp, kc * cols, c * cols + col) };
                 }
             }
-            // Horizontal: e[r][y][j] = sum_s BT[y][s] * d[r][s], d[r][s] at column 3j + s.
-            let mut e = vec![0f32; T * T * ix];
-            for r in 0..T {
-                let p = |k: usize, shift: usize| &ph[(r * 3 + k) * (ix + 1) + shift..][..ix];
-                let taps = [p(0, 0), p(1, 0), p(2, 0), p(0, 1), p(1, 1)];
-                for (y, bt) in BT.iter().enumerate() {
-                    let dst = &mut e[(r * T + y) * ix..][..ix];
-                    for (s, tap) in taps.iter().enumerate() {
-                        if bt[s] != 0.0 {
-                            dst.iter_mut().zip(*tap).for_each(|(d, &a)| *d += bt[s] * a);
-                        }
-                    }
-                }
+            for (xi, w) in self.points.iter().enumerate() {
+                point_product(
+                    w,
+                    &v[xi * kc * cols..][..kc * cols],
+                    cols,
+                    &mut mm[xi * m * cols..][..m * cols],
+                );
             }
-            // Vertical: V[x][y] = sum_r BT[x][r] * e[r][y].
-            for (x, bt) in BT.iter().enumerate() {
-                for y in 0..T {
-                    let xi = x * T + y;
-                    // SAFETY: each (xi, c, i) row of V is written by this task only.
-                    let dst = unsafe {
-                        std::slice::from_raw_parts_mut(
-                            vp.ptr().add((xi * self.kc + c) * plane_in + i * ix),
-                            ix,
-                        )
-                    };
-                    dst.fill(0.0);
-                    for (r, &b) in bt.iter().enumerate() {
-                        if b != 0.0 {
-                            let src = &e[(r * T + y) * ix..][..ix];
-                            dst.iter_mut().zip(src).for_each(|(d, &a)| *d += b * a);
-                        }
-                    }
+            for &(n, i, ja, jb, col) in &pieces {
+                let res = residual.map(|r| &r[n * out_len..][..out_len]);
+                // SAFETY: image n's output lies inside `out`.
+                let op = SyncPtr(unsafe { op.ptr().add(n * out_len) });
+                for o in 0..m {
+                    let at = |xi: usize| &mm[(xi * m + o) * cols + col..][..jb - ja];
+                    // SAFETY: the piece's output columns belong to this task only.
+                    unsafe { output_rows(at, g, o, i, ja..jb, op, bias[o], act, res) };
                 }
             }
         });
     }
+}
 
-    /// `Y = A^T M A` per tile, then the output pass row by row.
-    #[allow(clippy::too_many_arguments)]
-    fn transform_output(
-        &self,
-        mm: &[f32],
-        g: &Geom,
-        out: &mut [f32],
-        (ty, tx): (usize, usize),
-        bias: &[f32],
-        act: Act,
-        res: Option<&[f32]>,
-    ) {
-        let plane_out = ty * tx;
-        let op = SyncPtr(out.as_mut_ptr());
-        (0..self.m * ty).into_par_iter().for_each(|t| {
-            let (o, i) = (t / ty, t % ty);
-            let at = |xi: usize| &mm[(xi * self.m + o) * plane_out + i * tx..][..tx];
-            // Vertical: f[u][y][j] = sum_x AT[u][x] * M[x][y][j].
-            let mut f = vec![0f32; 3 * T * tx];
-            for (u, a) in AT.iter().enumerate() {
-                for y in 0..T {
-                    let dst = &mut f[(u * T + y) * tx..][..tx];
-                    for (x, &ax) in a.iter().enumerate() {
-                        if ax != 0.0 {
-                            dst.iter_mut()
-                                .zip(at(x * T + y))
-                                .for_each(|(d, &m)| *d += ax * m);
-                        }
-                    }
-                }
+/// `mm[m][cols] = W[m][kc] . v[kc][cols]` for one Winograd point of a 3x3 layer.
+fn point_product(w: &Packed, v: &[f32], cols: usize, mm: &mut [f32]) {
+    let (m, kc) = (w.m, w.kc);
+    #[cfg(target_arch = "x86_64")]
+    if let Some(mw) = &w.micro {
+        let walk = micro::Walk {
+            kc,
+            kh: 1,
+            kw: 1,
+            dh: 1,
+            dw: 1,
+            plane: cols,
+            wp: cols,
+        };
+        let blk = kc * micro::MR;
+        for (bi, m0) in (0..m).step_by(micro::MR).enumerate() {
+            // SAFETY: `micro` is only packed where AVX-512F was detected; the tile
+            // kernel reads kc rows of `cols` (masked at the end) and writes
+            // min(MR, m - m0) rows of mm.
+            unsafe {
+                micro::band(
+                    &walk,
+                    mw[bi * blk..].as_ptr(),
+                    (m - m0).min(micro::MR),
+                    v.as_ptr(),
+                    cols,
+                    mm[m0 * cols..].as_mut_ptr(),
+                    cols,
+                )
             }
-            // Horizontal, interleaved into three output rows of width 3 * tx.
-            let mut rows = vec![0f32; 3 * 3 * tx];
-            let mut col = vec![0f32; tx];
-            for u in 0..3 {
-                for (vv, a) in AT.iter().enumerate() {
-                    col.fill(0.0);
-                    for (y, &ay) in a.iter().enumerate() {
-                        if ay != 0.0 {
-                            let src = &f[(u * T + y) * tx..][..tx];
-                            col.iter_mut().zip(src).for_each(|(d, &s)| *d += ay * s);
-                        }
-                    }
-                    for (j, &c) in col.iter().enumerate() {
-                        rows[u * 3 * tx + 3 * j + vv] = c;
-                    }
-                }
-            }
-            for u in 0..3 {
-                let gy = 3 * i + u;
-                if gy >= g.gh {
-                    break;
-                }
-                let base = (o * g.gh + gy) * g.gw;
-                // SAFETY: each (o, gy) output row belongs to this task only.
-                let dst = unsafe { std::slice::from_raw_parts_mut(op.ptr().add(base), g.gw) };
-                let r = res.map(|r| &r[base..base + g.gw]);
-                finish_row(dst, &rows[u * 3 * tx..][..g.gw], bias[o], act, r);
-            }
+        }
+        return;
+    }
+    // SAFETY: the slices hold m x kc, kc x cols and m x cols values.
+    unsafe {
+        engine::sgemm(
+            m,
+            cols,
+            kc,
+            mm.as_mut_ptr(),
+            cols as isize,
+            1,
+            false,
+            w.data.as_ptr(),
+            kc as isize,
+            1,
+            v.as_ptr(),
+            cols as isize,
+            1,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+/// Tiles transformed together: one 16-lane vector per matrix entry.
+const L: usize = 16;
+
+/// `V[xi][c][i][j] = (B^T d B)[xi]` for tiles `j` in `js` of tile row `i` of
+/// channel `c` (5x5 tiles at padded `(3i, 3j)`), tile `j` written at
+/// `dst + xi * xi_stride + off + j - js.start`.
+/// Groups of 16 tiles are gathered into fixed-width lanes, so the transform
+/// itself is straight vector arithmetic without remainders, however narrow
+/// the image.
+///
+/// # Safety
+/// For every `xi < 25` the `js.len()` floats at `dst + xi * xi_stride + off`
+/// must be valid and written by nobody else meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn input_row(
+    img: &[f32],
+    g: &Geom,
+    c: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    dst: SyncPtr,
+    xi_stride: usize,
+    off: usize,
+) {
+    let src = &img[c * g.h * g.w..][..g.h * g.w];
+    // The five padded rows over the tiles' columns, zero-extended to whole
+    // lane groups and split by column phase: ph[r][k][j] = padded pixel
+    // (3i + r, 3(js.start + j) + k), so the tiles' columns are contiguous loads.
+    let ix = js.len();
+    let width = ix.div_ceil(L) * L + 1;
+    let mut ph = vec![0f32; T * 3 * width];
+    let mut padded = vec![0f32; 3 * width];
+    // Padded column p = 3 * js.start + q is input column p - left.
+    let first = (3 * js.start) as isize - g.left;
+    let q0 = (-first).max(0) as usize;
+    let x0 = first.max(0) as usize;
+    let span = if q0 < padded.len() && x0 < g.w {
+        (padded.len() - q0).min(g.w - x0)
+    } else {
+        0
+    };
+    for r in 0..T {
+        let y = (3 * i + r) as isize - g.top;
+        if y < 0 || y >= g.h as isize {
+            continue;
+        }
+        let row = &src[y as usize * g.w..][..g.w];
+        padded.fill(0.0);
+        padded[q0..q0 + span].copy_from_slice(&row[x0..x0 + span]);
+        let (p0, rest) = ph[r * 3 * width..][..3 * width].split_at_mut(width);
+        let (p1, p2) = rest.split_at_mut(width);
+        for (j, t) in padded.chunks_exact(3).enumerate() {
+            p0[j] = t[0];
+            p1[j] = t[1];
+            p2[j] = t[2];
+        }
+    }
+    for j0 in (0..ix).step_by(L) {
+        let lanes = L.min(ix - j0);
+        // d[r][s]: padded pixels (3i + r, 3(j0 + l) + s) for the 16 lanes l.
+        let d: [[&[f32; L]; T]; T] = std::array::from_fn(|r| {
+            std::array::from_fn(|s| {
+                let at = (r * 3 + s % 3) * width + j0 + s / 3;
+                ph[at..at + L].try_into().expect("16 lanes")
+            })
         });
+        // e[r][y] = sum_s BT[y][s] d[r][s]; V[x][y] = sum_r BT[x][r] e[r][y].
+        let mut e = [[[0f32; L]; T]; T];
+        for r in 0..T {
+            for (y, bt) in BT.iter().enumerate() {
+                e[r][y] = lin(bt, |s| d[r][s]);
+            }
+        }
+        for (x, bt) in BT.iter().enumerate() {
+            for y in 0..T {
+                let v = lin(bt, |r| &e[r][y]);
+                // SAFETY: the caller hands this row to this call only.
+                let out = dst.ptr().add((x * T + y) * xi_stride + off + j0);
+                std::ptr::copy_nonoverlapping(v.as_ptr(), out, lanes);
+            }
+        }
+    }
+}
+
+/// `sum_k coef[k] * v(k)` over 16 lanes, skipping zero coefficients.
+#[inline(always)]
+fn lin<'a>(coef: &[f32], v: impl Fn(usize) -> &'a [f32; L]) -> [f32; L] {
+    let mut acc = [0f32; L];
+    for (k, &a) in coef.iter().enumerate() {
+        if a != 0.0 {
+            let src = v(k);
+            for l in 0..L {
+                acc[l] += a * src[l];
+            }
+        }
+    }
+    acc
+}
+
+/// `Y = A^T M A` for tiles `js` of tile row `i` of output channel `o` (`at(xi)`
+/// is point `xi`'s products for them), then the output pass into their columns
+/// of output rows `3i..3i+3` of `[m, gh, gw]` at `out`.
+///
+/// # Safety
+/// Those output rows must be valid and written by nobody else meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn output_rows<'a>(
+    at: impl Fn(usize) -> &'a [f32],
+    g: &Geom,
+    o: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    out: SyncPtr,
+    bias: f32,
+    act: Act,
+    res: Option<&[f32]>,
+) {
+    // Three output rows of width 3 * tx, interleaved from the tiles.
+    let tx = js.len();
+    let mut rows = vec![0f32; 3 * 3 * tx];
+    for j0 in (0..tx).step_by(L) {
+        let lanes = L.min(tx - j0);
+        let mut mv = [[0f32; L]; XI];
+        for (xi, dst) in mv.iter_mut().enumerate() {
+            dst[..lanes].copy_from_slice(&at(xi)[j0..j0 + lanes]);
+        }
+        // f[u][y] = sum_x AT[u][x] M[x][y]; Y[u][v] = sum_y AT[v][y] f[u][y].
+        let mut f = [[[0f32; L]; T]; 3];
+        for (u, a) in AT.iter().enumerate() {
+            for y in 0..T {
+                f[u][y] = lin(a, |x| &mv[x * T + y]);
+            }
+        }
+        for u in 0..3 {
+            for (vv, a) in AT.iter().enumerate() {
+                let y = lin(a, |k| &f[u][k]);
+                let row = &mut rows[u * 3 * tx..][..3 * tx];
+                for l in 0..lanes {
+                    row[3 * (j0 + l) + vv] = y[l];
+                }
+            }
+        }
+    }
+    for u in 0..3 {
+        let gy = 3 * i + u;
+        if gy >= g.gh {
+            break;
+        }
+        let x0 = 3 * js.start;
+        let len = (3 * js.end).min(g.gw) - x0;
+        let base = (o * g.gh + gy) * g.gw + x0;
+        // SAFETY: the caller hands these columns of output row (o, gy) to this call only.
+        let dst = std::slice::from_raw_parts_mut(out.ptr().add(base), len);
+        let r = res.map(|r| &r[base..base + len]);
+        finish_row(dst, &rows[u * 3 * tx..][..len], bias, act, r);
     }
 }
 
@@ -380,6 +577,10 @@ mod tests {
             (2, 3, 4, 6, 2, 9, 13),
             (1, 6, 5, 9, 4, 14, 11),
             (2, 4, 3, 9, 0, 12, 10),
+            // 3x3 layers take the banded path: several bands per image, and
+            // more than 64 channels (the GEMM instead of the tile kernel).
+            (2, 13, 11, 3, 1, 61, 47),
+            (1, 70, 9, 3, 0, 20, 23),
         ]
         .into_iter()
         .enumerate()
