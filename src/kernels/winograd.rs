@@ -437,16 +437,12 @@ unsafe fn input_row(
                 ph[at..at + L].try_into().expect("16 lanes")
             })
         });
-        // e[r][y] = sum_s BT[y][s] d[r][s]; V[x][y] = sum_r BT[x][r] e[r][y].
-        let mut e = [[[0f32; L]; T]; T];
-        for r in 0..T {
-            for (y, bt) in BT.iter().enumerate() {
-                e[r][y] = lin(bt, |s| d[r][s]);
-            }
-        }
+        // e[y][r] = sum_s BT[y][s] d[r][s]; V[x][y] = sum_r BT[x][r] e[y][r].
+        let e: [[[f32; L]; T]; T] =
+            std::array::from_fn(|y| std::array::from_fn(|r| lin(&BT[y], |s| d[r][s])));
         for (x, bt) in BT.iter().enumerate() {
-            for y in 0..T {
-                let v = lin(bt, |r| &e[r][y]);
+            for (y, ey) in e.iter().enumerate() {
+                let v = lin(bt, |r| &ey[r]);
                 // SAFETY: the caller hands this row to this call only.
                 let out = dst.ptr().add((x * T + y) * xi_stride + off + j0);
                 std::ptr::copy_nonoverlapping(v.as_ptr(), out, lanes);
