@@ -75,28 +75,37 @@ fn json_has_every_field_per_batch() {
 }
 
 #[test]
-fn layers_prints_one_row_per_layer() {
-    let mut args = CHEAP.to_vec();
-    args.push("--layers");
-    let o = graspd(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let out = stdout(&o);
-    let header = out
-        .lines()
-        .position(|l| l.starts_with("layer ") && l.contains("GFLOP/s"))
-        .unwrap_or_else(|| panic!("no layer table in:\n{out}"));
-    let rows: Vec<&str> = out.lines().skip(header + 1).collect();
-    // GG-CNN: four convs and two transposed convs, then four heads.
-    let convs = rows.iter().filter(|l| l.contains("Conv")).count();
-    assert!(convs >= 10, "{out}");
-    assert!(rows.iter().any(|l| l.starts_with("conv1 ")), "{out}");
-    assert!(rows.last().unwrap().starts_with("total"), "{out}");
-    let pct: f64 = rows
-        .iter()
-        .filter(|l| !l.starts_with("total"))
-        .map(|l| l.split_whitespace().last().unwrap().parse::<f64>().unwrap())
-        .sum();
-    assert!((pct - 100.0).abs() < 0.5, "percentages add to {pct}");
+fn layers_prints_one_row_per_layer_fused_and_unfused() {
+    let table = |extra: &[&str]| {
+        let mut args = CHEAP.to_vec();
+        args.push("--layers");
+        args.extend(extra);
+        let o = graspd(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let out = stdout(&o);
+        let header = out
+            .lines()
+            .position(|l| l.starts_with("layer ") && l.contains("GFLOP/s"))
+            .unwrap_or_else(|| panic!("no layer table in:\n{out}"));
+        let rows: Vec<String> = out.lines().skip(header + 1).map(String::from).collect();
+        // GG-CNN: four convs and two transposed convs, then four heads.
+        let convs = rows.iter().filter(|l| l.contains("Conv")).count();
+        assert!(convs >= 10, "{out}");
+        assert!(rows.iter().any(|l| l.starts_with("conv1 ")), "{out}");
+        assert!(rows.last().unwrap().starts_with("total"), "{out}");
+        let pct: f64 = rows
+            .iter()
+            .filter(|l| !l.starts_with("total"))
+            .map(|l| l.split_whitespace().last().unwrap().parse::<f64>().unwrap())
+            .sum();
+        assert!((pct - 100.0).abs() < 0.5, "percentages add to {pct}");
+        rows.iter()
+            .map(|l| l.split_whitespace().next().unwrap().to_string())
+            .collect::<Vec<_>>()
+    };
+    // The fused forward (default) reports the same layers, in the same order,
+    // as the layer-by-layer one.
+    assert_eq!(table(&[]), table(&["--unfused"]));
 }
 
 #[test]
@@ -172,4 +181,44 @@ fn serve_config_threads_key_parses_and_is_range_checked() {
     let bad = Config::from_toml_str("[server]\nthreads = 5000\n").unwrap();
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("server.threads"), "{err}");
+}
+
+#[test]
+fn fused_layer_table_folds_batch_norm_into_the_conv_before_it() {
+    // GR-ConvNet3 at 32 px: BatchNorm after every conv.
+    let bn_gflops = |extra: &[&str]| {
+        let mut args = vec![
+            "bench",
+            "forward",
+            "--model",
+            "grconvnet3",
+            "--size",
+            "32",
+            "--runs",
+            "2",
+            "--warmup",
+            "1",
+            "--sgemm-size",
+            "128",
+            "--layers",
+            "--format",
+            "json",
+        ];
+        args.extend(extra);
+        let o = graspd(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("stdout is JSON");
+        let rows = v["layers"].as_array().expect("layers").clone();
+        rows.iter()
+            .filter(|r| r["kind"] == "BatchNorm2d")
+            .map(|r| r["gflops"].as_f64().unwrap())
+            .collect::<Vec<_>>()
+    };
+    let fused = bn_gflops(&[]);
+    let unfused = bn_gflops(&["--unfused"]);
+    assert_eq!(fused.len(), unfused.len());
+    assert!(fused.len() >= 13, "{fused:?}");
+    // Folded: no time of its own. On its own: some work at some rate.
+    assert!(fused.iter().all(|&g| g == 0.0), "{fused:?}");
+    assert!(unfused.iter().all(|&g| g > 0.0), "{unfused:?}");
 }

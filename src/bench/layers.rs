@@ -22,12 +22,15 @@ pub struct LayerTiming {
     pub percent: f64,
 }
 
-/// Median per-layer times over `runs` forwards at batch `batch` (after one warm-up).
+/// Median per-layer times over `runs` forwards at batch `batch` (after one
+/// warm-up). `fused`: time the forward inference runs (fused kernels, each
+/// timed on the first layer it covers); else every layer as its own op.
 pub fn layer_timings(
     net: &dyn GraspNet,
     spec: &ModelSpec,
     batch: usize,
     runs: usize,
+    fused: bool,
     device: &Device,
 ) -> Result<Vec<LayerTiming>> {
     let x = random_input(spec, batch, device)?;
@@ -35,7 +38,7 @@ pub fn layer_timings(
     let mut per_run: Vec<Vec<f64>> = Vec::new();
     let mut records = Vec::new();
     for _ in 0..runs.max(1) {
-        let (out, recs, start, times) = with_timed_recorder(|| net.forward_t(&x, false));
+        let (out, recs, start, times) = with_timed_recorder(fused, || net.forward_t(&x, false));
         out?;
         let mut prev = start;
         let gaps: Vec<f64> = times
@@ -109,15 +112,17 @@ mod tests {
         let mut spec = ModelSpec::preset(Arch::Ggcnn);
         spec.input_size = 96;
         let (_vm, net) = weights::build_random(&spec, &Device::Cpu).unwrap();
-        let rows = layer_timings(net.as_ref(), &spec, 1, 2, &Device::Cpu).unwrap();
         let info = crate::model::summary::with_recorder(|| {
             net.forward_t(&random_input(&spec, 1, &Device::Cpu).unwrap(), false)
         })
         .1;
-        assert_eq!(rows.len(), info.len());
-        assert_eq!(rows[0].name, info[0].name);
-        let pct: f64 = rows.iter().map(|r| r.percent).sum();
-        assert!((pct - 100.0).abs() < 1e-6, "{pct}");
-        assert!(format_table(&rows).lines().count() == rows.len() + 2);
+        for fused in [true, false] {
+            let rows = layer_timings(net.as_ref(), &spec, 1, 2, fused, &Device::Cpu).unwrap();
+            assert_eq!(rows.len(), info.len());
+            assert_eq!(rows[0].name, info[0].name);
+            let pct: f64 = rows.iter().map(|r| r.percent).sum();
+            assert!((pct - 100.0).abs() < 1e-6, "{pct}");
+            assert!(format_table(&rows).lines().count() == rows.len() + 2);
+        }
     }
 }

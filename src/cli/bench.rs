@@ -37,9 +37,13 @@ pub struct BenchForwardArgs {
     pub size: Option<usize>,
     #[arg(long, value_enum, default_value = "text")]
     pub format: Format,
-    /// Also time each layer of one forward at the first batch size.
+    /// Also time each layer of one forward at the first batch size, as
+    /// inference runs it (fused kernels: a folded BatchNorm shows about 0 ms).
     #[arg(long)]
     pub layers: bool,
+    /// With --layers: time every layer as its own op instead (no fusion).
+    #[arg(long, requires = "layers")]
+    pub unfused: bool,
     /// Side of the square f32 matmul that measures the sgemm peak.
     #[arg(long, default_value_t = 2048)]
     pub sgemm_size: usize,
@@ -116,6 +120,7 @@ fn forward(a: BenchForwardArgs) -> Result<()> {
             &spec,
             batches[0],
             a.runs,
+            !a.unfused,
             &dev,
         )?)
     } else {

@@ -4,7 +4,7 @@
 //! while one is active, so a single forward pass on a zero input yields the
 //! exact table for any network without per-network bookkeeping.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::time::Instant;
 
 use candle_core::Tensor;
@@ -40,6 +40,16 @@ thread_local! {
     static RECORDER: RefCell<Option<Vec<LayerRecord>>> = const { RefCell::new(None) };
     // When each record arrived, for `graspd bench --layers`; only while timing.
     static TIMES: RefCell<Option<Vec<Instant>>> = const { RefCell::new(None) };
+    // Whether the timed forward keeps its fused kernels (see `unfused_for_table`).
+    static FUSED: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Whether layers must take their unfused path because a table is being
+/// recorded: the layer table records every layer separately, but a timing of
+/// the fused forward (what inference runs) lets fused kernels record the
+/// layers they cover after computing them.
+pub fn unfused_for_table() -> bool {
+    recording() && !FUSED.with(Cell::get)
 }
 
 /// Whether a recorder is active on this thread (cheap; checked by every layer).
@@ -72,12 +82,17 @@ pub fn with_recorder<T>(f: impl FnOnce() -> T) -> (T, Vec<LayerRecord>) {
 /// arrived: layers record right after computing (candle's CPU ops are eager),
 /// so the gap before a record approximates that layer's time plus any
 /// unrecorded glue (activations, concatenations) since the previous one.
+/// With `fused`, fused kernels stay on and the first layer a kernel covers
+/// carries its whole time (a folded BatchNorm then shows about 0 ms).
 pub fn with_timed_recorder<T>(
+    fused: bool,
     f: impl FnOnce() -> T,
 ) -> (T, Vec<LayerRecord>, Instant, Vec<Instant>) {
     TIMES.with(|t| *t.borrow_mut() = Some(Vec::new()));
+    FUSED.with(|c| c.set(fused));
     let start = Instant::now();
     let (out, recs) = with_recorder(f);
+    FUSED.with(|c| c.set(false));
     let times = TIMES.with(|t| t.borrow_mut().take().unwrap_or_default());
     (out, recs, start, times)
 }

@@ -61,17 +61,25 @@ impl ModuleT for BatchNorm2d {
             }
             _ => self.inner.forward_t(x, train)?,
         };
+        self.record(x, &y, false);
+        Ok(y)
+    }
+}
+
+impl BatchNorm2d {
+    /// Report one call to the layer table; `folded`: a fused kernel folded
+    /// it into the conv before it, so it did no work of its own.
+    pub(crate) fn record(&self, x: &Tensor, y: &Tensor, folded: bool) {
         if summary::recording() {
-            let flops = 2 * x.elem_count() as u64;
+            let flops = if folded { 0 } else { 2 * x.elem_count() as u64 };
             summary::record(LayerRecord::new(
                 &self.name,
                 "BatchNorm2d",
                 x,
-                &y,
+                y,
                 2 * self.channels,
                 flops,
             ));
         }
-        Ok(y)
     }
 }

@@ -147,13 +147,21 @@ impl Conv2d {
     /// Report one call to the layer table (see [`summary`]), for callers that
     /// compute this layer inside a fused kernel.
     pub(crate) fn record(&self, x: &Tensor, y: &Tensor) -> Result<()> {
+        self.record_share(x, y, 1)
+    }
+
+    /// [`Conv2d::record`] with the FLOPs of `share` such layers: a kernel that
+    /// computes several same-shaped convs at once reports their work on the
+    /// first and none on the others.
+    fn record_share(&self, x: &Tensor, y: &Tensor, share: usize) -> Result<()> {
         if !summary::recording() {
             return Ok(());
         }
         let s = &self.spec;
         let params = self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
         let (_, _, oh, ow) = y.dims4()?;
-        let macs = s.out_channels * oh * ow * (s.in_channels / s.groups) * s.kernel.0 * s.kernel.1;
+        let macs =
+            share * s.out_channels * oh * ow * (s.in_channels / s.groups) * s.kernel.0 * s.kernel.1;
         summary::record(LayerRecord::new(
             &self.name,
             "Conv2d",
@@ -179,25 +187,30 @@ impl Conv2d {
         let (w, b, p) = (&self.weight, self.bias.as_ref(), self.params());
         let pack = |aff: Option<&Affine>| Prepared::conv(w, b, p, aff);
         let unfused = |x: &Tensor| self.forward(x);
-        fused_forward(
-            &self.fused,
-            eligible,
-            w,
-            b,
-            bn,
+        let record = |x: &Tensor, y: &Tensor| self.record(x, y);
+        let kernel = FusedKernel {
             pack,
             unfused,
-            x,
-            act,
-            residual,
-        )
+            record,
+        };
+        fused_forward(&self.fused, eligible, w, b, bn, kernel, x, act, residual)
     }
+}
+
+/// What a fused layer hands [`fused_forward`]: how to pack its weights (with
+/// a folded BatchNorm), its unfused forward, and how it reports itself to a
+/// layer table when the fused kernel computed it.
+pub(super) struct FusedKernel<P, U, R> {
+    pub pack: P,
+    pub unfused: U,
+    pub record: R,
 }
 
 /// The fused inference path both conv kinds share: fold BN into the packed
 /// weights once (cached while the weights are plain tensors) and run
 /// `act(bn(op(x))) + residual` in one pass; fall back to the unfused layers
-/// where the kernels do not apply or a layer table is being recorded.
+/// where the kernels do not apply or a layer table of separate layers is
+/// being recorded.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn fused_forward(
     cache: &PrepCache,
@@ -205,13 +218,21 @@ pub(super) fn fused_forward(
     weight: &Tensor,
     bias: Option<&Tensor>,
     bn: Option<&BatchNorm2d>,
-    pack: impl FnOnce(Option<&Affine>) -> Result<Option<Prepared>>,
-    unfused: impl FnOnce(&Tensor) -> Result<Tensor>,
+    kernel: FusedKernel<
+        impl FnOnce(Option<&Affine>) -> Result<Option<Prepared>>,
+        impl FnOnce(&Tensor) -> Result<Tensor>,
+        impl FnOnce(&Tensor, &Tensor) -> Result<()>,
+    >,
     x: &Tensor,
     act: Act,
     residual: Option<&Tensor>,
 ) -> Result<Tensor> {
-    let prep = if summary::recording() || !eligible || !kernels::serves(&[x]) {
+    let FusedKernel {
+        pack,
+        unfused,
+        record,
+    } = kernel;
+    let prep = if summary::unfused_for_table() || !eligible || !kernels::serves(&[x]) {
         None
     } else {
         // What decides whether the packed form may be kept: the conv's weights
@@ -231,7 +252,16 @@ pub(super) fn fused_forward(
         })?
     };
     match prep {
-        Some(p) => p.forward(x, act, residual),
+        Some(p) => {
+            let y = p.forward(x, act, residual)?;
+            if summary::recording() {
+                record(x, &y)?;
+                if let Some(bn) = bn {
+                    bn.record(&y, &y, true);
+                }
+            }
+            Ok(y)
+        }
         None => {
             let mut y = unfused(x)?;
             if let Some(bn) = bn {
@@ -277,7 +307,7 @@ pub fn forward_stacked(convs: &[&Conv2d], cache: &PrepCache, x: &Tensor) -> Resu
     let same = convs
         .windows(2)
         .all(|w| w[0].spec == w[1].spec && w[0].bias.is_some() == w[1].bias.is_some());
-    if summary::recording()
+    if summary::unfused_for_table()
         || !same
         || convs.is_empty()
         || convs[0].spec.groups != 1
@@ -307,9 +337,11 @@ pub fn forward_stacked(convs: &[&Conv2d], cache: &PrepCache, x: &Tensor) -> Resu
     let y = prep.forward(x, Act::None, None)?;
     let mut outs = Vec::with_capacity(convs.len());
     let mut at = 0;
-    for c in convs {
+    for (i, c) in convs.iter().enumerate() {
         let n = c.spec.out_channels;
         outs.push(y.narrow(1, at, n)?.contiguous()?);
+        let share = if i == 0 { convs.len() } else { 0 };
+        c.record_share(x, &outs[i], share)?;
         at += n;
     }
     Ok(outs)

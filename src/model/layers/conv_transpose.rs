@@ -3,7 +3,7 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use super::conv::fused_forward;
+use super::conv::{fused_forward, FusedKernel};
 use super::BatchNorm2d;
 use crate::kernels::{self, Act, Affine, ConvTParams, PrepCache, Prepared};
 use crate::model::summary::{self, LayerRecord};
@@ -122,13 +122,17 @@ impl ConvTranspose2d {
         let (w, b, p) = (&self.weight, self.bias.as_ref(), self.params());
         let pack = |aff: Option<&Affine>| Prepared::conv_t(w, b, p, aff);
         let unfused = |x: &Tensor| self.forward(x);
-        fused_forward(&self.fused, true, w, b, bn, pack, unfused, x, act, residual)
+        let record = |x: &Tensor, y: &Tensor| self.record(x, y);
+        let kernel = FusedKernel {
+            pack,
+            unfused,
+            record,
+        };
+        fused_forward(&self.fused, true, w, b, bn, kernel, x, act, residual)
     }
-}
 
-impl Module for ConvTranspose2d {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = kernels::conv_transpose2d(x, &self.weight, self.bias.as_ref(), &self.params())?;
+    /// Report one call to the layer table (see [`summary`]).
+    fn record(&self, x: &Tensor, y: &Tensor) -> Result<()> {
         if summary::recording() {
             let params =
                 self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
@@ -139,11 +143,19 @@ impl Module for ConvTranspose2d {
                 &self.name,
                 "ConvTranspose2d",
                 x,
-                &y,
+                y,
                 params,
                 2 * macs as u64,
             ));
         }
+        Ok(())
+    }
+}
+
+impl Module for ConvTranspose2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = kernels::conv_transpose2d(x, &self.weight, self.bias.as_ref(), &self.params())?;
+        self.record(x, &y)?;
         Ok(y)
     }
 }
