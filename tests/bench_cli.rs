@@ -187,23 +187,15 @@ fn serve_config_threads_key_parses_and_is_range_checked() {
 fn fused_layer_table_folds_batch_norm_into_the_conv_before_it() {
     // GR-ConvNet3 at 32 px: BatchNorm after every conv.
     let bn_gflops = |extra: &[&str]| {
-        let mut args = vec![
-            "bench",
-            "forward",
-            "--model",
-            "grconvnet3",
-            "--size",
-            "32",
-            "--runs",
-            "2",
-            "--warmup",
-            "1",
-            "--sgemm-size",
-            "128",
-            "--layers",
-            "--format",
-            "json",
-        ];
+        let mut args: Vec<&str> = CHEAP
+            .iter()
+            .map(|&a| match a {
+                "ggcnn" => "grconvnet3",
+                "96" => "32",
+                a => a,
+            })
+            .collect();
+        args.extend(["--layers", "--format", "json"]);
         args.extend(extra);
         let o = graspd(&args);
         assert!(o.status.success(), "{}", stderr(&o));

@@ -275,21 +275,18 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                     plane,
                     wp,
                 };
-                let blk = g.kh * kc * g.kw * micro::MR;
-                for (bi, m0) in (0..m).step_by(micro::MR).enumerate() {
-                    // SAFETY: `micro` is only packed where AVX-512F was detected;
-                    // the band's reads stay inside the padded buffer (see `padded`).
-                    unsafe {
-                        micro::band(
-                            &walk,
-                            mw[bi * blk..].as_ptr(),
-                            (m - m0).min(micro::MR),
-                            img[gy0 * wp..].as_ptr(),
-                            cols,
-                            z[m0 * cols..].as_mut_ptr(),
-                            cols,
-                        )
-                    }
+                // SAFETY: `micro` is only packed where AVX-512F was detected;
+                // the band's reads stay inside the padded buffer (see `padded`).
+                unsafe {
+                    micro::all_rows(
+                        &walk,
+                        mw,
+                        m,
+                        img[gy0 * wp..].as_ptr(),
+                        cols,
+                        z.as_mut_ptr(),
+                        cols,
+                    )
                 }
                 epi.apply(n, gy0, rows, z, cols, wp);
                 return;

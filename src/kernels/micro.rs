@@ -75,7 +75,7 @@ pub(crate) struct Walk {
 /// `cols` shifted by every tap and channel; `w` is one packed row block;
 /// `z` has `m` rows of stride `zld` and at least `cols` columns.
 #[cfg(target_arch = "x86_64")]
-pub(crate) unsafe fn band(
+unsafe fn band(
     walk: &Walk,
     w: *const f32,
     m: usize,
@@ -93,6 +93,35 @@ pub(crate) unsafe fn band(
         3 => band_m::<3>(walk, w, x, cols, z, zld),
         2 => band_m::<2>(walk, w, x, cols, z, zld),
         _ => band_m::<1>(walk, w, x, cols, z, zld),
+    }
+}
+
+/// [`band`] for all `m` rows: one call per packed row block of `w` (the
+/// tile-kernel packing of all `m` rows for `walk`).
+///
+/// # Safety
+/// As [`band`], for every row block; `z` has `m` rows of stride `zld`.
+#[cfg(target_arch = "x86_64")]
+pub(crate) unsafe fn all_rows(
+    walk: &Walk,
+    w: &[f32],
+    m: usize,
+    x: *const f32,
+    cols: usize,
+    z: *mut f32,
+    zld: usize,
+) {
+    let blk = walk.kh * walk.kc * walk.kw * MR;
+    for (bi, m0) in (0..m).step_by(MR).enumerate() {
+        band(
+            walk,
+            w[bi * blk..].as_ptr(),
+            (m - m0).min(MR),
+            x,
+            cols,
+            z.add(m0 * zld),
+            zld,
+        )
     }
 }
 

@@ -331,23 +331,9 @@ fn point_product(w: &Packed, v: &[f32], cols: usize, mm: &mut [f32]) {
             plane: cols,
             wp: cols,
         };
-        let blk = kc * micro::MR;
-        for (bi, m0) in (0..m).step_by(micro::MR).enumerate() {
-            // SAFETY: `micro` is only packed where AVX-512F was detected; the tile
-            // kernel reads kc rows of `cols` (masked at the end) and writes
-            // min(MR, m - m0) rows of mm.
-            unsafe {
-                micro::band(
-                    &walk,
-                    mw[bi * blk..].as_ptr(),
-                    (m - m0).min(micro::MR),
-                    v.as_ptr(),
-                    cols,
-                    mm[m0 * cols..].as_mut_ptr(),
-                    cols,
-                )
-            }
-        }
+        // SAFETY: `micro` is only packed where AVX-512F was detected; the tile
+        // kernel reads kc rows of `cols` (masked at the end) and writes m rows of mm.
+        unsafe { micro::all_rows(&walk, mw, m, v.as_ptr(), cols, mm.as_mut_ptr(), cols) }
         return;
     }
     // SAFETY: the slices hold m x kc, kc x cols and m x cols values.
