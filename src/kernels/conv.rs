@@ -9,6 +9,8 @@
 //!   phases share one input window of `ceil(k/s)` taps, so they are one conv
 //!   with `s*s*cout` outputs whose rows the output pass interleaves.
 
+use std::mem::MaybeUninit;
+
 use super::eltwise::{finish_inplace, finish_row, Act};
 use super::engine::{self, Epilogue, Geom, Packed, SyncPtr};
 
@@ -233,6 +235,9 @@ pub(crate) struct OutEpi<'a> {
 
 impl Epilogue for OutEpi<'_> {
     fn apply(&self, n: usize, gy0: usize, rows: usize, z: &mut [f32], zld: usize, wp: usize) {
+        if let OutMap::Phases { s: 2, y, x } = &self.map {
+            return self.apply_phases2(n, gy0, rows, z, zld, wp, y, x);
+        }
         let m = z.len() / zld;
         let plane = self.ho * self.wo;
         for mi in 0..m {
@@ -249,10 +254,8 @@ impl Epilogue for OutEpi<'_> {
                 match &self.map {
                     OutMap::Direct => {
                         let base = (n * self.cout + co) * plane + gy * self.wo;
-                        // SAFETY: each (n, co, gy) row is written by exactly one band.
-                        let dst = unsafe {
-                            std::slice::from_raw_parts_mut(self.out.0.add(base), self.wo)
-                        };
+                        // SAFETY: each output row is written by exactly one band.
+                        let dst = unsafe { row_slots(self.out, base, self.wo) };
                         finish_row(
                             dst,
                             zr,
@@ -274,11 +277,102 @@ impl Epilogue for OutEpi<'_> {
                                 let idx = base + ox as usize;
                                 let v = v + self.residual.map_or(0.0, |res| res[idx]);
                                 // SAFETY: each output element has exactly one (phase, grid) source.
-                                unsafe { *self.out.0.add(idx) = v };
+                                unsafe { self.out.0.add(idx).write(v) };
                             }
                         }
                     }
                 }
+            }
+        }
+    }
+}
+
+impl OutEpi<'_> {
+    /// Stride-2 sub-pixel phases: an output row interleaves the two column
+    /// phases of one (row phase, channel), even columns from phase 0 and odd
+    /// ones from phase 1 (`c[f] = f mod 2`). Writing both at once keeps the
+    /// stores contiguous (the per-phase loop stores every other float).
+    #[allow(clippy::too_many_arguments)]
+    fn apply_phases2(
+        &self,
+        n: usize,
+        gy0: usize,
+        rows: usize,
+        z: &mut [f32],
+        zld: usize,
+        wp: usize,
+        y: &AxisT,
+        x: &AxisT,
+    ) {
+        let plane = self.ho * self.wo;
+        // Even column 2k reads grid column k + se of phase 0, odd column
+        // 2k + 1 reads k + so of phase 1; the axis grid covers every column.
+        let se = -(x.c[0] / 2 + x.b0);
+        let so = -((x.c[1] - 1) / 2 + x.b0);
+        debug_assert!(se >= 0 && so >= 0 && x.c[0] % 2 == 0 && x.c[1] % 2 == 1);
+        let (se, so) = (se as usize, so as usize);
+        let (pairs, odd_tail) = (self.wo / 2, self.wo % 2 == 1);
+        for fy in 0..2 {
+            for co in 0..self.cout {
+                let b = self.bias.map_or(0.0, |b| b[co]);
+                let (m0, m1) = ((2 * fy) * self.cout + co, (2 * fy + 1) * self.cout + co);
+                for r in 0..rows {
+                    let gy = gy0 + r;
+                    let oy = 2 * (gy as isize + y.b0) + y.c[fy];
+                    if oy < 0 || oy >= self.ho as isize {
+                        continue;
+                    }
+                    finish_inplace(&mut z[m0 * zld + r * wp..][..self.gw], b, self.act);
+                    finish_inplace(&mut z[m1 * zld + r * wp..][..self.gw], b, self.act);
+                    let z0 = &z[m0 * zld + r * wp + se..][..pairs + odd_tail as usize];
+                    let z1 = &z[m1 * zld + r * wp + so..][..pairs];
+                    let base = (n * self.cout + co) * plane + oy as usize * self.wo;
+                    // SAFETY: as in `apply`: one band per output row.
+                    let dst = unsafe { row_slots(self.out, base, self.wo) };
+                    let res = self.residual.map(|res| &res[base..base + self.wo]);
+                    interleave2(dst, z0, z1, res);
+                }
+            }
+        }
+    }
+}
+
+/// `len` floats at `out + base` as write slots.
+///
+/// # Safety
+/// They must lie in the output and be written by nobody else meanwhile;
+/// `MaybeUninit` makes no claim about what they hold.
+unsafe fn row_slots<'a>(out: SyncPtr, base: usize, len: usize) -> &'a mut [MaybeUninit<f32>] {
+    std::slice::from_raw_parts_mut(out.ptr().add(base) as *mut MaybeUninit<f32>, len)
+}
+
+/// `dst[2k] = a[k] (+ res[2k])`, `dst[2k + 1] = b[k] (+ res[2k + 1])`.
+fn interleave2(dst: &mut [MaybeUninit<f32>], a: &[f32], b: &[f32], res: Option<&[f32]>) {
+    let pairs = b.len();
+    let (body, tail) = dst.split_at_mut(2 * pairs);
+    match res {
+        None => {
+            for ((d, &va), &vb) in body.chunks_exact_mut(2).zip(a).zip(b) {
+                d[0].write(va);
+                d[1].write(vb);
+            }
+            if let Some(t) = tail.first_mut() {
+                t.write(a[pairs]);
+            }
+        }
+        Some(r) => {
+            let (rb, rt) = r.split_at(2 * pairs);
+            for (((d, &va), &vb), rr) in body
+                .chunks_exact_mut(2)
+                .zip(a)
+                .zip(b)
+                .zip(rb.chunks_exact(2))
+            {
+                d[0].write(va + rr[0]);
+                d[1].write(vb + rr[1]);
+            }
+            if let Some(t) = tail.first_mut() {
+                t.write(a[pairs] + rt[0]);
             }
         }
     }
@@ -290,13 +384,13 @@ pub(crate) fn conv_forward(
     x: &[f32],
     g: &Geom,
     w: &Packed,
-    out: &mut [f32],
+    out: &mut [MaybeUninit<f32>],
     bias: Option<&[f32]>,
     act: Act,
     residual: Option<&[f32]>,
 ) {
     let epi = OutEpi {
-        out: SyncPtr(out.as_mut_ptr()),
+        out: SyncPtr(out.as_mut_ptr() as *mut f32),
         cout: w.m,
         ho: g.gh,
         wo: g.gw,
@@ -316,7 +410,7 @@ pub(crate) fn convt_forward(
     (g, ay, ax): (Geom, AxisT, AxisT),
     s: usize,
     w: &Packed,
-    out: &mut [f32],
+    out: &mut [MaybeUninit<f32>],
     bias: Option<&[f32]>,
     act: Act,
     residual: Option<&[f32]>,
@@ -329,7 +423,7 @@ pub(crate) fn convt_forward(
         OutMap::Phases { s, y: ay, x: ax }
     };
     let epi = OutEpi {
-        out: SyncPtr(out.as_mut_ptr()),
+        out: SyncPtr(out.as_mut_ptr() as *mut f32),
         cout,
         ho,
         wo,

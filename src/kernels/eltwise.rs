@@ -5,6 +5,8 @@
 //! compiles each for AVX-512 and AVX2+FMA and picks one at run time, so the
 //! binary stays portable (no target-cpu flags).
 
+use std::mem::MaybeUninit;
+
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -68,7 +70,11 @@ fn exp_fast(x: f32) -> f32 {
     let p = p * f + 0.5;
     let p = p * f + 1.0;
     let p = p * f + 1.0;
-    let bits = ((n as i32 + 127) as u32) << 23;
+    // 2^n from t's bits: t lies in [2^23, 2^24), where the float's ulp is 1,
+    // so its mantissa holds n + 2^22 exactly. (`n as i32` would be a
+    // saturating cast, which the compiler does lane by lane in scalar code.)
+    let n_int = t.to_bits().wrapping_sub(0x4B40_0000);
+    let bits = n_int.wrapping_add(127) << 23;
     p * f32::from_bits(bits)
 }
 
@@ -92,25 +98,43 @@ fn gelu_grad1(x: f32) -> f32 {
 }
 
 multiversion! {
-    /// `dst = act(src + b) (+ res)`.
-    pub(crate) fn finish_row(dst: &mut [f32], src: &[f32], b: f32, act: Act, res: Option<&[f32]>) {
+    /// `dst = act(src + b) (+ res)`; `dst` may be unwritten memory.
+    pub(crate) fn finish_row(
+        dst: &mut [MaybeUninit<f32>],
+        src: &[f32],
+        b: f32,
+        act: Act,
+        res: Option<&[f32]>,
+    ) {
         let n = dst.len().min(src.len());
         let (dst, src) = (&mut dst[..n], &src[..n]);
         match (act, res) {
-            (Act::None, None) => dst.iter_mut().zip(src).for_each(|(d, &s)| *d = s + b),
-            (Act::Relu, None) => dst.iter_mut().zip(src).for_each(|(d, &s)| *d = (s + b).max(0.0)),
-            (Act::Gelu, None) => dst.iter_mut().zip(src).for_each(|(d, &s)| *d = gelu1(s + b)),
+            (Act::None, None) => dst.iter_mut().zip(src).for_each(|(d, &s)| {
+                d.write(s + b);
+            }),
+            (Act::Relu, None) => dst.iter_mut().zip(src).for_each(|(d, &s)| {
+                d.write((s + b).max(0.0));
+            }),
+            (Act::Gelu, None) => dst.iter_mut().zip(src).for_each(|(d, &s)| {
+                d.write(gelu1(s + b));
+            }),
             (Act::None, Some(r)) => {
                 let r = &r[..n];
-                dst.iter_mut().zip(src).zip(r).for_each(|((d, &s), &r)| *d = s + b + r)
+                dst.iter_mut().zip(src).zip(r).for_each(|((d, &s), &r)| {
+                    d.write(s + b + r);
+                })
             }
             (Act::Relu, Some(r)) => {
                 let r = &r[..n];
-                dst.iter_mut().zip(src).zip(r).for_each(|((d, &s), &r)| *d = (s + b).max(0.0) + r)
+                dst.iter_mut().zip(src).zip(r).for_each(|((d, &s), &r)| {
+                    d.write((s + b).max(0.0) + r);
+                })
             }
             (Act::Gelu, Some(r)) => {
                 let r = &r[..n];
-                dst.iter_mut().zip(src).zip(r).for_each(|((d, &s), &r)| *d = gelu1(s + b) + r)
+                dst.iter_mut().zip(src).zip(r).for_each(|((d, &s), &r)| {
+                    d.write(gelu1(s + b) + r);
+                })
             }
         }
     }

@@ -13,6 +13,7 @@ use gemm::Parallelism;
 use super::micro;
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::mem::MaybeUninit;
 
 /// Geometry of one engine call. The padded buffer has `n * kc` planes of
 /// `hp x wp`, plane `(c, ry, rx)` of image `n` holding
@@ -99,39 +100,92 @@ pub(crate) fn padded<'a>(x: &'a [f32], g: &Geom) -> std::borrow::Cow<'a, [f32]> 
     }
     let (hp, wp, s) = (g.hp(), g.wp(), g.s);
     // Slack past the last plane: the last band's garbage columns read up to
-    // (kw-1)*dw elements beyond it.
-    let mut buf = vec![0f32; g.n * g.kc() * hp * wp + wp];
-    let planes = buf[..g.n * g.kc() * hp * wp].par_chunks_mut(hp * wp);
+    // (kw-1)*dw elements beyond it. Every element is written below (zeros
+    // only where padding is), so the buffer is not zero-filled first: that
+    // would be a second pass over tens of megabytes.
+    let body = g.n * g.kc() * hp * wp;
+    let mut buf = Unfilled::new(body + wp);
+    let (planes, slack) = buf.slots().split_at_mut(body);
+    slack.fill(MaybeUninit::new(0.0));
+    let planes = planes.par_chunks_mut(hp * wp);
     planes.enumerate().for_each(|(pi, plane)| {
         let (n, cp) = (pi / g.kc(), pi % g.kc());
         let (c, ry, rx) = (cp / (s * s), (cp / s) % s, cp % s);
         let src = &x[(n * g.c + c) * g.h * g.w..][..g.h * g.w];
         for i in 0..hp {
             let y = (s * i + ry) as isize - g.top;
+            let dst = &mut plane[i * wp..][..wp];
             if y < 0 || y >= g.h as isize {
+                dst.fill(MaybeUninit::new(0.0));
                 continue;
             }
             let row = &src[y as usize * g.w..][..g.w];
-            let dst = &mut plane[i * wp..][..wp];
             if s == 1 {
                 // Padded columns j with 0 <= j - left < w.
-                let j0 = g.left.max(0) as usize;
+                let j0 = (g.left.max(0) as usize).min(wp);
                 let x0 = (-g.left).max(0) as usize;
-                if j0 < wp && x0 < g.w {
-                    let len = (wp - j0).min(g.w - x0);
-                    dst[j0..j0 + len].copy_from_slice(&row[x0..x0 + len]);
+                let len = if x0 < g.w { (wp - j0).min(g.w - x0) } else { 0 };
+                dst[..j0].fill(MaybeUninit::new(0.0));
+                for (d, &v) in dst[j0..j0 + len].iter_mut().zip(&row[x0..x0 + len]) {
+                    d.write(v);
                 }
+                dst[j0 + len..].fill(MaybeUninit::new(0.0));
             } else {
                 for (j, d) in dst.iter_mut().enumerate() {
                     let xx = (s * j + rx) as isize - g.left;
-                    if xx >= 0 && (xx as usize) < g.w {
-                        *d = row[xx as usize];
-                    }
+                    let v = if xx >= 0 && (xx as usize) < g.w {
+                        row[xx as usize]
+                    } else {
+                        0.0
+                    };
+                    d.write(v);
                 }
             }
         }
     });
-    std::borrow::Cow::Owned(buf)
+    // SAFETY: the loop above wrote every element of every plane, and the slack.
+    std::borrow::Cow::Owned(unsafe { buf.assume_init() })
+}
+
+/// An output buffer that a kernel writes completely before anything reads
+/// it. Not zero-filling it first saves a write pass over every activation
+/// (a few percent of a forward). Debug builds, the tests among them, fill it
+/// with NaN instead, so an element a kernel forgot shows up in the
+/// comparisons against candle's ops.
+pub(crate) struct Unfilled(Vec<MaybeUninit<f32>>);
+
+impl Unfilled {
+    pub fn new(len: usize) -> Unfilled {
+        let mut v = Vec::with_capacity(len);
+        // SAFETY: `MaybeUninit` elements need no initialisation.
+        unsafe { v.set_len(len) };
+        if cfg!(debug_assertions) {
+            v.fill(MaybeUninit::new(f32::NAN));
+        }
+        Unfilled(v)
+    }
+
+    pub fn slots(&mut self) -> &mut [MaybeUninit<f32>] {
+        &mut self.0
+    }
+
+    /// # Safety
+    /// Every element must have been written.
+    pub unsafe fn assume_init(self) -> Vec<f32> {
+        let mut v = std::mem::ManuallyDrop::new(self.0);
+        // SAFETY: same allocation, length and capacity; `MaybeUninit<f32>` has
+        // the layout of `f32`, and the caller vouches that all are written.
+        Vec::from_raw_parts(v.as_mut_ptr() as *mut f32, v.len(), v.capacity())
+    }
+}
+
+/// Initialised floats as write slots (for kernels that also write into
+/// buffers that are not [`Unfilled`]).
+#[cfg(test)]
+pub(crate) fn slots(v: &mut [f32]) -> &mut [MaybeUninit<f32>] {
+    // SAFETY: `MaybeUninit<f32>` has the layout of `f32`, and every value
+    // written through the view is a valid `f32`.
+    unsafe { &mut *(v as *mut [f32] as *mut [MaybeUninit<f32>]) }
 }
 
 /// `dst[m x n] (= dst +) lhs[m x k] * rhs[k x n]`, strides in elements.

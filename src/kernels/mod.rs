@@ -30,7 +30,7 @@ use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape
 pub use batch_norm::{batch_norm_train, BatchStats};
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
-use engine::Packed;
+use engine::{Packed, Unfilled};
 
 /// Threads the kernels use: the rayon global pool's size.
 pub fn num_threads() -> usize {
@@ -342,45 +342,45 @@ impl Prepared {
                 let g = conv::conv_geom(xd, self.k, &p).ok_or_else(unsupported)?;
                 let shape = (xd.0, self.cout, g.gh, g.gw);
                 check_res(res, shape)?;
-                let mut out = vec![0f32; xd.0 * self.cout * g.gh * g.gw];
+                let mut out = Unfilled::new(xd.0 * self.cout * g.gh * g.gw);
                 match &self.wino {
-                    Some(wg) if wg.fits(&g) => wg.forward(x, &g, &mut out, &self.bias, act, res),
+                    Some(wg) if wg.fits(&g) => wg.forward(x, &g, out.slots(), &self.bias, act, res),
                     _ => conv::conv_forward(
                         x,
                         &g,
                         &self.packed,
-                        &mut out,
+                        out.slots(),
                         Some(&self.bias),
                         act,
                         res,
                     ),
                 }
-                (out, shape)
+                // SAFETY: both paths write every output element.
+                (unsafe { out.assume_init() }, shape)
             }
             Kind::ConvT(p) => {
                 let plan = conv::convt_geom(xd, self.k, &p).ok_or_else(unsupported)?;
                 let shape = (xd.0, self.cout, plan.1.out, plan.2.out);
                 check_res(res, shape)?;
-                let mut out = vec![0f32; shape.0 * shape.1 * shape.2 * shape.3];
-                if let Some(wg) = self
-                    .wino
-                    .as_ref()
-                    .filter(|wg| p.stride == 1 && wg.fits(&plan.0))
-                {
-                    wg.forward(x, &plan.0, &mut out, &self.bias, act, res);
-                    return Ok((CpuStorage::F32(out), Shape::from(shape)));
+                let mut out = Unfilled::new(shape.0 * shape.1 * shape.2 * shape.3);
+                match self.wino.as_ref() {
+                    // Stride 1: a conv over the whole output grid.
+                    Some(wg) if p.stride == 1 && wg.fits(&plan.0) => {
+                        wg.forward(x, &plan.0, out.slots(), &self.bias, act, res)
+                    }
+                    _ => conv::convt_forward(
+                        x,
+                        plan,
+                        p.stride,
+                        &self.packed,
+                        out.slots(),
+                        Some(&self.bias),
+                        act,
+                        res,
+                    ),
                 }
-                conv::convt_forward(
-                    x,
-                    plan,
-                    p.stride,
-                    &self.packed,
-                    &mut out,
-                    Some(&self.bias),
-                    act,
-                    res,
-                );
-                (out, shape)
+                // SAFETY: both paths write every output element.
+                (unsafe { out.assume_init() }, shape)
             }
         };
         Ok((CpuStorage::F32(out), Shape::from(shape)))

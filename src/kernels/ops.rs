@@ -9,7 +9,7 @@ use super::conv::{
     ConvParams, ConvTParams,
 };
 use super::eltwise::{contiguous_slice as slice, Act};
-use super::engine::Packed;
+use super::engine::{Packed, Unfilled};
 
 fn dims4(l: &Layout) -> Result<(usize, usize, usize, usize)> {
     l.shape().dims4()
@@ -58,8 +58,10 @@ impl CustomOp3 for ConvOp {
             candle_core::Error::Msg(format!("conv2d: unsupported {xd:?} {:?}", self.0))
         })?;
         let packed = conv_pack(w, wd, self.0.stride);
-        let mut out = vec![0f32; xd.0 * wd.0 * g.gh * g.gw];
-        conv_forward(x, &g, &packed, &mut out, Some(b), Act::None, None);
+        let mut out = Unfilled::new(xd.0 * wd.0 * g.gh * g.gw);
+        conv_forward(x, &g, &packed, out.slots(), Some(b), Act::None, None);
+        // SAFETY: the conv writes every output element.
+        let out = unsafe { out.assume_init() };
         Ok((CpuStorage::F32(out), Shape::from((xd.0, wd.0, g.gh, g.gw))))
     }
     fn bwd(
@@ -123,17 +125,19 @@ impl CustomOp3 for ConvTOp {
         })?;
         let packed = convt_packed(w, wd, &self.0);
         let (ho, wo) = (plan.1.out, plan.2.out);
-        let mut out = vec![0f32; xd.0 * wd.1 * ho * wo];
+        let mut out = Unfilled::new(xd.0 * wd.1 * ho * wo);
         convt_forward(
             x,
             plan,
             self.0.stride,
             &packed,
-            &mut out,
+            out.slots(),
             Some(b),
             Act::None,
             None,
         );
+        // SAFETY: every output element has exactly one (phase, grid) source.
+        let out = unsafe { out.assume_init() };
         Ok((CpuStorage::F32(out), Shape::from((xd.0, wd.1, ho, wo))))
     }
     fn bwd(

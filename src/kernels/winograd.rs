@@ -21,10 +21,12 @@
 //!
 //! In f32 a 3x3 tile differs from the direct sum by about 1e-6 of its scale.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use super::eltwise::{finish_row, Act};
-use super::engine::{self, Epilogue, Geom, Packed, SyncPtr};
+use super::engine::{self, with_scratch, Epilogue, Geom, Packed, SyncPtr};
 use super::micro;
 
 const T: usize = 5;
@@ -163,7 +165,7 @@ impl Winograd {
         &self,
         x: &[f32],
         g: &Geom,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
         bias: &[f32],
         act: Act,
         residual: Option<&[f32]>,
@@ -182,7 +184,7 @@ impl Winograd {
         &self,
         x: &[f32],
         g: &Geom,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
         bias: &[f32],
         act: Act,
         residual: Option<&[f32]>,
@@ -238,7 +240,7 @@ impl Winograd {
                 engine::forward(&v[xi * self.kc * plane_in..], &grid, w, &epi);
             }
             let res = residual.map(|r| &r[n * out_len..][..out_len]);
-            let op = SyncPtr(out[n * out_len..].as_mut_ptr());
+            let op = SyncPtr(out[n * out_len..].as_mut_ptr() as *mut f32);
             (0..self.m * ty).into_par_iter().for_each(|t| {
                 let (o, i) = (t / ty, t % ty);
                 let at = |xi: usize| &mm[(xi * self.m + o) * plane_out + i * tx..][..tx];
@@ -258,7 +260,7 @@ impl Winograd {
         &self,
         x: &[f32],
         g: &Geom,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
         bias: &[f32],
         act: Act,
         residual: Option<&[f32]>,
@@ -270,7 +272,7 @@ impl Winograd {
         let chunk = ((1usize << 20) / per_tile / micro::NR).max(1) * micro::NR;
         let img_len = g.c * g.h * g.w;
         let out_len = m * g.gh * g.gw;
-        let op = SyncPtr(out.as_mut_ptr());
+        let op = SyncPtr(out.as_mut_ptr() as *mut f32);
         (0..tiles.div_ceil(chunk)).into_par_iter().for_each(|t| {
             let t0 = t * chunk;
             let cols = chunk.min(tiles - t0);
@@ -284,35 +286,37 @@ impl Winograd {
                 pieces.push((n, i, j, end, at - t0));
                 at += end - j;
             }
-            // v: [xi][c][cols] transformed input, mm: [xi][m][cols] products.
-            let mut v = vec![0f32; XI * kc * cols];
-            let mut mm = vec![0f32; XI * m * cols];
-            let vp = SyncPtr(v.as_mut_ptr());
-            for c in 0..kc {
+            // v: [xi][c][cols] transformed input, mm: [xi][m][cols] products,
+            // both wholly overwritten: the thread's scratch, not fresh zeros.
+            with_scratch(XI * (kc + m) * cols, |buf| {
+                let (v, mm) = buf.split_at_mut(XI * kc * cols);
+                let vp = SyncPtr(v.as_mut_ptr());
+                for c in 0..kc {
+                    for &(n, i, ja, jb, col) in &pieces {
+                        let img = &x[n * img_len..][..img_len];
+                        // SAFETY: each (c, piece) writes its own columns of v.
+                        unsafe { input_row(img, g, c, i, ja..jb, vp, kc * cols, c * cols + col) };
+                    }
+                }
+                for (xi, w) in self.points.iter().enumerate() {
+                    point_product(
+                        w,
+                        &v[xi * kc * cols..][..kc * cols],
+                        cols,
+                        &mut mm[xi * m * cols..][..m * cols],
+                    );
+                }
                 for &(n, i, ja, jb, col) in &pieces {
-                    let img = &x[n * img_len..][..img_len];
-                    // SAFETY: each (c, piece) writes its own columns of v.
-                    unsafe { input_row(img, g, c, i, ja..jb, vp, kc * cols, c * cols + col) };
+                    let res = residual.map(|r| &r[n * out_len..][..out_len]);
+                    // SAFETY: image n's output lies inside `out`.
+                    let op = SyncPtr(unsafe { op.ptr().add(n * out_len) });
+                    for o in 0..m {
+                        let at = |xi: usize| &mm[(xi * m + o) * cols + col..][..jb - ja];
+                        // SAFETY: the piece's output columns belong to this task only.
+                        unsafe { output_rows(at, g, o, i, ja..jb, op, bias[o], act, res) };
+                    }
                 }
-            }
-            for (xi, w) in self.points.iter().enumerate() {
-                point_product(
-                    w,
-                    &v[xi * kc * cols..][..kc * cols],
-                    cols,
-                    &mut mm[xi * m * cols..][..m * cols],
-                );
-            }
-            for &(n, i, ja, jb, col) in &pieces {
-                let res = residual.map(|r| &r[n * out_len..][..out_len]);
-                // SAFETY: image n's output lies inside `out`.
-                let op = SyncPtr(unsafe { op.ptr().add(n * out_len) });
-                for o in 0..m {
-                    let at = |xi: usize| &mm[(xi * m + o) * cols + col..][..jb - ja];
-                    // SAFETY: the piece's output columns belong to this task only.
-                    unsafe { output_rows(at, g, o, i, ja..jb, op, bias[o], act, res) };
-                }
-            }
+            });
         });
     }
 }
@@ -505,7 +509,7 @@ unsafe fn output_rows<'a>(
         let len = (3 * js.end).min(g.gw) - x0;
         let base = (o * g.gh + gy) * g.gw + x0;
         // SAFETY: the caller hands these columns of output row (o, gy) to this call only.
-        let dst = std::slice::from_raw_parts_mut(out.ptr().add(base), len);
+        let dst = std::slice::from_raw_parts_mut(out.ptr().add(base) as *mut MaybeUninit<f32>, len);
         let r = res.map(|r| &r[base..base + len]);
         finish_row(dst, &rows[u * 3 * tx..][..len], bias, act, r);
     }
@@ -584,7 +588,7 @@ mod tests {
                 &x,
                 &g,
                 &packed,
-                &mut direct,
+                engine::slots(&mut direct),
                 Some(&bias),
                 Act::Relu,
                 Some(&res),
@@ -592,7 +596,14 @@ mod tests {
             let wino = Winograd::new(o, c, k, |m, ci, a, b| wt[((m * c + ci) * k + a) * k + b]);
             assert!(wino.fits(&g));
             let mut ours = vec![0f32; len];
-            wino.forward(&x, &g, &mut ours, &bias, Act::Relu, Some(&res));
+            wino.forward(
+                &x,
+                &g,
+                engine::slots(&mut ours),
+                &bias,
+                Act::Relu,
+                Some(&res),
+            );
             let scale = direct.iter().fold(1f32, |m, v| m.max(v.abs()));
             let worst = ours
                 .iter()
