@@ -88,8 +88,17 @@ fn layers(batch: usize, reps: usize) {
         if skip(n) {
             return;
         }
+        // "cfam sum" is CFAM's three dilated 3x3 convs as one 7x7 whose
+        // other taps are zero (what `forward_summed` packs): 25 live taps.
+        let mut w = r(&[o, c, k.0, k.1]);
+        if n == "cfam sum" {
+            let live = |a: usize, b: usize| a == 3 || b == 3 || a.abs_diff(3) == b.abs_diff(3);
+            let mask: Vec<f32> = (0..49).map(|t| live(t / 7, t % 7) as u8 as f32).collect();
+            let mask = Tensor::from_vec(mask, (1, 1, 7, 7), &dev).unwrap();
+            w = w.broadcast_mul(&mask).unwrap();
+        }
         let prep = Prepared::conv(
-            &r(&[o, c, k.0, k.1]),
+            &w,
             Some(&r(&[o])),
             ConvParams {
                 stride: s,
@@ -108,7 +117,8 @@ fn layers(batch: usize, reps: usize) {
             (hw + 2 * p.0 - d * (k.0 - 1) - 1) / s + 1,
             (hw + 2 * p.1 - d * (k.1 - 1) - 1) / s + 1,
         );
-        let gf = 2.0 * (batch * o * c * k.0 * k.1 * ho * wo) as f64 / 1e9;
+        let taps = if n == "cfam sum" { 25 } else { k.0 * k.1 };
+        let gf = 2.0 * (batch * o * c * taps * ho * wo) as f64 / 1e9;
         println!(
             "{n:<12} {:7.2} ms/frame wall {:7.2} cpu/thr {:6.1} GFLOP/s (cpu)",
             ms / batch as f64,
@@ -151,6 +161,7 @@ fn layers(batch: usize, reps: usize) {
     conv("res 3x3", 256, 256, (3, 3), 1, (1, 1), 1, 56);
     conv("cfam d1", 48, 48, (3, 3), 1, (1, 1), 1, 224);
     conv("cfam d3", 48, 48, (3, 3), 1, (3, 3), 3, 224);
+    conv("cfam sum", 48, 48, (7, 7), 1, (3, 3), 1, 224);
     conv("fuse3 1x1", 128, 64, (1, 1), 1, (0, 0), 1, 224);
     conv("msfem 1x5", 64, 64, (1, 5), 1, (0, 2), 1, 56);
     convt("dec1 4x4s2", 256, 128, 4, 2, 1, 56);

@@ -237,6 +237,9 @@ pub(crate) struct Packed {
     pub data: Vec<f32>,
     /// Tile-kernel layout (see [`super::micro::pack`]), where AVX-512 is there.
     pub micro: Option<Vec<f32>>,
+    /// The taps with any non-zero weight where some are all-zero (both
+    /// layouts skip the others); None where every tap is live.
+    pub taps: Option<micro::TapRows>,
 }
 
 impl Packed {
@@ -264,6 +267,17 @@ impl Packed {
         max_kc: usize,
         get: impl Fn(usize, usize, usize, usize) -> f32,
     ) -> Packed {
+        // Taps whose weights are all zero are left out of the walk.
+        let live: micro::TapRows = (0..kh)
+            .map(|a| {
+                let live =
+                    (0..kw).filter(|&b| (0..m).any(|mi| (0..kc).any(|c| get(mi, c, a, b) != 0.0)));
+                (a, live.collect::<Vec<_>>())
+            })
+            .filter(|(_, bs)| !bs.is_empty())
+            .collect();
+        let n_live: usize = live.iter().map(|(_, bs)| bs.len()).sum();
+        let taps = (n_live < kh * kw).then_some(live);
         if micro::available() && kc <= max_kc {
             return Packed {
                 m,
@@ -271,7 +285,8 @@ impl Packed {
                 kh,
                 kw,
                 data: Vec::new(),
-                micro: Some(micro::pack(m, kc, kh, kw, &get)),
+                micro: Some(micro::pack(m, kc, kh, kw, taps.as_ref(), &get)),
+                taps,
             };
         }
         let mut data = vec![0f32; kh * kw * m * kc];
@@ -292,6 +307,7 @@ impl Packed {
             kw,
             data,
             micro: None,
+            taps,
         }
     }
 }
@@ -324,6 +340,7 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                     kc,
                     kh: g.kh,
                     kw: g.kw,
+                    taps: w.taps.as_deref(),
                     dh: g.dh,
                     dw: g.dw,
                     plane,
@@ -345,30 +362,41 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                 epi.apply(n, gy0, rows, z, cols, wp);
                 return;
             }
-            for a in 0..g.kh {
-                for b in 0..g.kw {
-                    let tap = a * g.kw + b;
-                    let off = (gy0 + a * g.dh) * wp + b * g.dw;
-                    // SAFETY: reads stay within the padded buffer plus its slack
-                    // (see `padded`); z has m * cols elements.
-                    unsafe {
-                        sgemm(
-                            m,
-                            cols,
-                            kc,
-                            z.as_mut_ptr(),
-                            cols as isize,
-                            1,
-                            tap > 0,
-                            w.data[tap * m * kc..].as_ptr(),
-                            kc as isize,
-                            1,
-                            img[off..].as_ptr(),
-                            plane as isize,
-                            1,
-                            Parallelism::None,
-                        )
-                    }
+            let live: Vec<(usize, usize)> = match &w.taps {
+                Some(t) => t
+                    .iter()
+                    .flat_map(|(a, bs)| bs.iter().map(|&b| (*a, b)))
+                    .collect(),
+                None => (0..g.kh)
+                    .flat_map(|a| (0..g.kw).map(move |b| (a, b)))
+                    .collect(),
+            };
+            if live.is_empty() {
+                // All-zero weights: no product to accumulate into z.
+                z.fill(0.0);
+            }
+            for (i, &(a, b)) in live.iter().enumerate() {
+                let tap = a * g.kw + b;
+                let off = (gy0 + a * g.dh) * wp + b * g.dw;
+                // SAFETY: reads stay within the padded buffer plus its slack
+                // (see `padded`); z has m * cols elements.
+                unsafe {
+                    sgemm(
+                        m,
+                        cols,
+                        kc,
+                        z.as_mut_ptr(),
+                        cols as isize,
+                        1,
+                        i > 0,
+                        w.data[tap * m * kc..].as_ptr(),
+                        kc as isize,
+                        1,
+                        img[off..].as_ptr(),
+                        plane as isize,
+                        1,
+                        Parallelism::None,
+                    )
                 }
             }
             epi.apply(n, gy0, rows, z, cols, wp);

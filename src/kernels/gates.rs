@@ -10,6 +10,7 @@ use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tenso
 use rayon::prelude::*;
 
 use super::eltwise::contiguous_slice;
+use super::engine::Unfilled;
 
 fn sigmoid(v: f32) -> f32 {
     1.0 / (1.0 + (-v).exp())
@@ -129,18 +130,65 @@ impl CustomOp3 for ApplyGates {
             contiguous_slice(s3, l3)?,
         );
         let plane = h * w;
-        let mut out = vec![0f32; f.len()];
-        out.par_chunks_mut(plane.max(1))
+        let mut out = Unfilled::new(f.len());
+        out.slots()
+            .par_chunks_mut(plane.max(1))
             .enumerate()
             .for_each(|(p, dst)| {
                 let (img, g) = (p / c, ch[p]);
                 let src = &f[p * plane..][..plane];
                 let gate = &sp[img * plane..][..plane];
                 for ((d, &v), &s) in dst.iter_mut().zip(src).zip(gate) {
-                    *d = v * s + v * g;
+                    d.write(v * s + v * g);
                 }
             });
+        // SAFETY: every plane was written above.
+        let out = unsafe { out.assume_init() };
         Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// Max pooling over `kh x kw` windows at stride `(kh, kw)` (CFAM's adaptive
+/// max pool where the sizes divide): one parallel pass; candle's CPU max
+/// pool runs on one thread and was most of the X4 branch's time.
+pub fn max_pool(x: &Tensor, k: (usize, usize)) -> Result<Tensor> {
+    x.contiguous()?.apply_op1_no_bwd(&MaxPool(k))
+}
+
+struct MaxPool((usize, usize));
+
+impl CustomOp1 for MaxPool {
+    fn name(&self) -> &'static str {
+        "graspd-max-pool"
+    }
+    fn cpu_fwd(&self, st: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h, w) = l.shape().dims4()?;
+        let (kh, kw) = self.0;
+        if kh == 0 || kw == 0 || kh > h || kw > w {
+            candle_core::bail!("max_pool: window {kh}x{kw} does not fit {h}x{w}")
+        }
+        let x = contiguous_slice(st, l)?;
+        let (ho, wo) = (h / kh, w / kw);
+        let mut out = Unfilled::new(n * c * ho * wo);
+        out.slots()
+            .par_chunks_mut(wo)
+            .enumerate()
+            .for_each(|(row, dst)| {
+                let (p, oy) = (row / ho, row % ho);
+                let rows = &x[p * h * w + oy * kh * w..][..kh * w];
+                for (ox, d) in dst.iter_mut().enumerate() {
+                    let mut m = f32::NEG_INFINITY;
+                    for r in rows.chunks_exact(w) {
+                        for &v in &r[ox * kw..ox * kw + kw] {
+                            m = m.max(v);
+                        }
+                    }
+                    d.write(m);
+                }
+            });
+        // SAFETY: every output row was written above.
+        let out = unsafe { out.assume_init() };
+        Ok((CpuStorage::F32(out), Shape::from((n, c, ho, wo))))
     }
 }
 
@@ -213,5 +261,10 @@ mod tests {
             0.0
         );
         assert!(apply_gates(&f, &channel, &spatial).is_err());
+
+        for k in [(2, 2), (1, 3), (7, 1)] {
+            let want = f.max_pool2d_with_stride(k, k).unwrap();
+            assert_eq!(max_diff(&max_pool(&f, k).unwrap(), &want), 0.0, "{k:?}");
+        }
     }
 }

@@ -27,25 +27,42 @@ pub(crate) fn available() -> bool {
     false
 }
 
-/// Weights `get(m, c, a, b)` packed as `[m / MR][a][c][b][MR]` (rows past `m` zero).
+/// The taps a tile walks, by kernel row: `(a, [b, ...])`, rows and taps in
+/// increasing order. Dense kernels list every tap; a kernel whose taps are
+/// partly all-zero (three dilated 3x3 convs summed into one 7x7) lists only
+/// the others, so the zeros cost nothing.
+pub(crate) type TapRows = Vec<(usize, Vec<usize>)>;
+
+/// Weights `get(m, c, a, b)` packed as `[m / MR][a][c][b][MR]` (rows past
+/// `m` zero), over the taps of `taps` where given, else all `kh x kw`.
 pub(crate) fn pack(
     m: usize,
     kc: usize,
     kh: usize,
     kw: usize,
+    taps: Option<&TapRows>,
     get: &impl Fn(usize, usize, usize, usize) -> f32,
 ) -> Vec<f32> {
+    let dense: TapRows;
+    let taps = match taps {
+        Some(t) => t,
+        None => {
+            dense = (0..kh).map(|a| (a, (0..kw).collect())).collect();
+            &dense
+        }
+    };
     let blocks = m.div_ceil(MR);
-    let mut out = vec![0f32; blocks * kh * kc * kw * MR];
+    let n_taps: usize = taps.iter().map(|(_, bs)| bs.len()).sum();
+    let mut out = vec![0f32; blocks * n_taps * kc * MR];
     let mut i = 0;
     for blk in 0..blocks {
-        for a in 0..kh {
+        for (a, bs) in taps {
             for c in 0..kc {
-                for b in 0..kw {
+                for &b in bs {
                     for r in 0..MR {
                         let mi = blk * MR + r;
                         if mi < m {
-                            out[i] = get(mi, c, a, b);
+                            out[i] = get(mi, c, *a, b);
                         }
                         i += 1;
                     }
@@ -56,16 +73,29 @@ pub(crate) fn pack(
     out
 }
 
-/// Shape of the taps and channels a tile walks.
+/// Shape of the taps and channels a tile walks: every tap of `kh x kw`, or
+/// only those of `taps` where that is given.
 #[derive(Clone, Copy)]
-pub(crate) struct Walk {
+pub(crate) struct Walk<'a> {
     pub kc: usize,
     pub kh: usize,
     pub kw: usize,
+    pub taps: Option<&'a [(usize, Vec<usize>)]>,
     pub dh: usize,
     pub dw: usize,
     pub plane: usize,
     pub wp: usize,
+}
+
+impl Walk<'_> {
+    /// Floats of one packed row block.
+    fn block_len(&self) -> usize {
+        let n_taps = match self.taps {
+            Some(t) => t.iter().map(|(_, bs)| bs.len()).sum(),
+            None => self.kh * self.kw,
+        };
+        n_taps * self.kc * MR
+    }
 }
 
 /// `z[r][j] = sum w * x` for `m` rows (at most MR) and `cols` columns of one band.
@@ -76,7 +106,7 @@ pub(crate) struct Walk {
 /// `z` has `m` rows of stride `zld` and at least `cols` columns.
 #[cfg(target_arch = "x86_64")]
 unsafe fn band(
-    walk: &Walk,
+    walk: &Walk<'_>,
     w: *const f32,
     m: usize,
     x: *const f32,
@@ -103,7 +133,7 @@ unsafe fn band(
 /// As [`band`], for every row block; `z` has `m` rows of stride `zld`.
 #[cfg(target_arch = "x86_64")]
 pub(crate) unsafe fn all_rows(
-    walk: &Walk,
+    walk: &Walk<'_>,
     w: &[f32],
     m: usize,
     x: *const f32,
@@ -111,7 +141,7 @@ pub(crate) unsafe fn all_rows(
     z: *mut f32,
     zld: usize,
 ) {
-    let blk = walk.kh * walk.kc * walk.kw * MR;
+    let blk = walk.block_len();
     for (bi, m0) in (0..m).step_by(MR).enumerate() {
         band(
             walk,
@@ -128,7 +158,7 @@ pub(crate) unsafe fn all_rows(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn band_m<const M: usize>(
-    walk: &Walk,
+    walk: &Walk<'_>,
     w: *const f32,
     x: *const f32,
     cols: usize,
@@ -173,7 +203,7 @@ unsafe fn load<const FULL: bool>(p: *const f32, mask: u16) -> __m512 {
 #[target_feature(enable = "avx512f")]
 #[inline]
 unsafe fn tile<const M: usize, const FULL: bool>(
-    walk: &Walk,
+    walk: &Walk<'_>,
     w: *const f32,
     x: *const f32,
     z: *mut f32,
@@ -182,22 +212,51 @@ unsafe fn tile<const M: usize, const FULL: bool>(
 ) {
     let mut acc = [[_mm512_setzero_ps(); 3]; M];
     let mut wp = w;
-    for a in 0..walk.kh {
-        let row0 = x.add(a * walk.dh * walk.wp);
-        for c in 0..walk.kc {
-            let row = row0.add(c * walk.plane);
-            for b in 0..walk.kw {
-                let src = row.add(b * walk.dw);
-                let v0 = load::<FULL>(src, masks[0]);
-                let v1 = load::<FULL>(src.add(16), masks[1]);
-                let v2 = load::<FULL>(src.add(32), masks[2]);
-                for (r, acc_r) in acc.iter_mut().enumerate() {
-                    let s = _mm512_set1_ps(*wp.add(r));
-                    acc_r[0] = _mm512_fmadd_ps(s, v0, acc_r[0]);
-                    acc_r[1] = _mm512_fmadd_ps(s, v1, acc_r[1]);
-                    acc_r[2] = _mm512_fmadd_ps(s, v2, acc_r[2]);
+    // One (tap, channel) step: 3 input loads, M weight broadcasts, 3M FMAs.
+    // A macro, not a closure: closures do not inherit `target_feature`.
+    macro_rules! step {
+        ($src:expr) => {{
+            let src = $src;
+            let v0 = load::<FULL>(src, masks[0]);
+            let v1 = load::<FULL>(src.add(16), masks[1]);
+            let v2 = load::<FULL>(src.add(32), masks[2]);
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let s = _mm512_set1_ps(*wp.add(r));
+                acc_r[0] = _mm512_fmadd_ps(s, v0, acc_r[0]);
+                acc_r[1] = _mm512_fmadd_ps(s, v1, acc_r[1]);
+                acc_r[2] = _mm512_fmadd_ps(s, v2, acc_r[2]);
+            }
+            wp = wp.add(MR);
+        }};
+    }
+    match walk.taps {
+        // 1x1 kernels (and Winograd's point products): one loop over channels.
+        None if walk.kh == 1 && walk.kw == 1 => {
+            for c in 0..walk.kc {
+                step!(x.add(c * walk.plane));
+            }
+        }
+        // Dense kernels keep the plain tap loop (no tap list to read).
+        None => {
+            for a in 0..walk.kh {
+                let row0 = x.add(a * walk.dh * walk.wp);
+                for c in 0..walk.kc {
+                    let row = row0.add(c * walk.plane);
+                    for b in 0..walk.kw {
+                        step!(row.add(b * walk.dw));
+                    }
                 }
-                wp = wp.add(MR);
+            }
+        }
+        Some(taps) => {
+            for (a, bs) in taps {
+                let row0 = x.add(a * walk.dh * walk.wp);
+                for c in 0..walk.kc {
+                    let row = row0.add(c * walk.plane);
+                    for &b in bs {
+                        step!(row.add(b * walk.dw));
+                    }
+                }
             }
         }
     }

@@ -330,6 +330,7 @@ fn point_product(w: &Packed, v: &[f32], cols: usize, mm: &mut [f32]) {
             kc,
             kh: 1,
             kw: 1,
+            taps: w.taps.as_deref(),
             dh: 1,
             dw: 1,
             plane: cols,
@@ -420,31 +421,51 @@ unsafe fn input_row(
     }
     for j0 in (0..ix).step_by(L) {
         let lanes = L.min(ix - j0);
-        // d[r][s]: padded pixels (3i + r, 3(j0 + l) + s) for the 16 lanes l.
-        let d: [[&[f32; L]; T]; T] = std::array::from_fn(|r| {
-            std::array::from_fn(|s| {
-                let at = (r * 3 + s % 3) * width + j0 + s / 3;
-                ph[at..at + L].try_into().expect("16 lanes")
-            })
-        });
+        // d(r, s): padded pixels (3i + r, 3(j0 + l) + s) for the 16 lanes l.
+        let d = |r: usize, s: usize| -> &[f32; L] {
+            let at = (r * 3 + s % 3) * width + j0 + s / 3;
+            ph[at..at + L].try_into().expect("16 lanes")
+        };
         // e[y][r] = sum_s BT[y][s] d[r][s]; V[x][y] = sum_r BT[x][r] e[y][r].
-        let e: [[[f32; L]; T]; T] =
-            std::array::from_fn(|y| std::array::from_fn(|r| lin(&BT[y], |s| d[r][s])));
+        // Plain loops into one array: `array::from_fn` here was not inlined,
+        // and its by-value arrays cost memcpy calls (a fifth of the layer).
+        let mut e = [[[0f32; L]; T]; T];
+        for (y, ey) in e.iter_mut().enumerate() {
+            for (r, eyr) in ey.iter_mut().enumerate() {
+                lin(eyr, &BT[y], |s| d(r, s));
+            }
+        }
         for (x, bt) in BT.iter().enumerate() {
             for (y, ey) in e.iter().enumerate() {
-                let v = lin(bt, |r| &ey[r]);
+                let mut v = [0f32; L];
+                lin(&mut v, bt, |r| &ey[r]);
                 // SAFETY: the caller hands this row to this call only.
                 let out = dst.ptr().add((x * T + y) * xi_stride + off + j0);
-                std::ptr::copy_nonoverlapping(v.as_ptr(), out, lanes);
+                copy_lanes(&v, out, lanes);
             }
         }
     }
 }
 
-/// `sum_k coef[k] * v(k)` over 16 lanes, skipping zero coefficients.
+/// The first `lanes` of `v` to `out`: a fixed-size store for whole groups
+/// (a variable-length copy is a memmove call, 25 per group of tiles).
+///
+/// # Safety
+/// `out` must be valid for `lanes` floats.
 #[inline(always)]
-fn lin<'a>(coef: &[f32], v: impl Fn(usize) -> &'a [f32; L]) -> [f32; L] {
-    let mut acc = [0f32; L];
+unsafe fn copy_lanes(v: &[f32; L], out: *mut f32, lanes: usize) {
+    if lanes == L {
+        std::ptr::write_unaligned(out as *mut [f32; L], *v);
+    } else {
+        std::ptr::copy_nonoverlapping(v.as_ptr(), out, lanes);
+    }
+}
+
+/// `acc = sum_k coef[k] * v(k)` over 16 lanes, skipping zero coefficients.
+/// Written in place: by-value 16-float arrays became memcpy calls.
+#[inline(always)]
+fn lin<'a>(acc: &mut [f32; L], coef: &[f32], v: impl Fn(usize) -> &'a [f32; L]) {
+    *acc = [0f32; L];
     for (k, &a) in coef.iter().enumerate() {
         if a != 0.0 {
             let src = v(k);
@@ -453,7 +474,6 @@ fn lin<'a>(coef: &[f32], v: impl Fn(usize) -> &'a [f32; L]) -> [f32; L] {
             }
         }
     }
-    acc
 }
 
 /// `Y = A^T M A` for tiles `js` of tile row `i` of output channel `o` (`at(xi)`
@@ -479,20 +499,32 @@ unsafe fn output_rows<'a>(
     let mut rows = vec![0f32; 3 * 3 * tx];
     for j0 in (0..tx).step_by(L) {
         let lanes = L.min(tx - j0);
-        let mut mv = [[0f32; L]; XI];
-        for (xi, dst) in mv.iter_mut().enumerate() {
-            dst[..lanes].copy_from_slice(&at(xi)[j0..j0 + lanes]);
+        // Whole groups are read in place; the last, partial one through a
+        // zero-padded copy.
+        let mut part = [[0f32; L]; XI];
+        if lanes < L {
+            for (xi, dst) in part.iter_mut().enumerate() {
+                dst[..lanes].copy_from_slice(&at(xi)[j0..j0 + lanes]);
+            }
         }
+        let mv = |xi: usize| -> &[f32; L] {
+            if lanes == L {
+                at(xi)[j0..j0 + L].try_into().expect("16 lanes")
+            } else {
+                &part[xi]
+            }
+        };
         // f[u][y] = sum_x AT[u][x] M[x][y]; Y[u][v] = sum_y AT[v][y] f[u][y].
         let mut f = [[[0f32; L]; T]; 3];
-        for (u, a) in AT.iter().enumerate() {
-            for y in 0..T {
-                f[u][y] = lin(a, |x| &mv[x * T + y]);
+        for (fu, a) in f.iter_mut().zip(&AT) {
+            for (y, fuy) in fu.iter_mut().enumerate() {
+                lin(fuy, a, |x| mv(x * T + y));
             }
         }
         for u in 0..3 {
             for (vv, a) in AT.iter().enumerate() {
-                let y = lin(a, |k| &f[u][k]);
+                let mut y = [0f32; L];
+                lin(&mut y, a, |k| &f[u][k]);
                 let row = &mut rows[u * 3 * tx..][..3 * tx];
                 for l in 0..lanes {
                     row[3 * (j0 + l) + vv] = y[l];

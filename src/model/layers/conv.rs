@@ -1,7 +1,7 @@
 //! 2-D convolution (PyTorch semantics, per-axis padding) on the fast kernels,
 //! with BatchNorm folding and fused epilogues at inference.
 
-use candle_core::{Module, ModuleT, Result, Tensor};
+use candle_core::{DType, Module, ModuleT, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::{gelu_tanh, BatchNorm2d};
@@ -347,6 +347,88 @@ pub fn forward_stacked(convs: &[&Conv2d], cache: &PrepCache, x: &Tensor) -> Resu
     Ok(outs)
 }
 
+/// The sum of stride-1 "same" convs over one input (CFAM's three dilated 3x3
+/// convs), as one conv: each kernel, dilated, sits centred in a kernel of the
+/// widest span (7x7 for dilations 1-3), biases add up, and the engine skips
+/// the taps that stay all-zero. One pass over the input and the output
+/// instead of one per conv. Eval only (no autograd).
+pub fn forward_summed(convs: &[&Conv2d], cache: &PrepCache, x: &Tensor) -> Result<Tensor> {
+    let same_padding = |c: &Conv2d| {
+        let s = &c.spec;
+        s.stride == 1
+            && s.groups == 1
+            && s.kernel.0 % 2 == 1
+            && s.kernel.1 % 2 == 1
+            && s.padding == (*s).same().padding
+    };
+    let fits = !convs.is_empty()
+        && convs.iter().all(|c| {
+            same_padding(c)
+                && c.spec.in_channels == convs[0].spec.in_channels
+                && c.spec.out_channels == convs[0].spec.out_channels
+        });
+    let summed = |x: &Tensor| -> Result<Tensor> {
+        let mut y = convs[0].forward(x)?;
+        for c in &convs[1..] {
+            y = (y + c.forward(x)?)?;
+        }
+        Ok(y)
+    };
+    if summary::unfused_for_table() || !fits || !kernels::serves(&[x]) {
+        return summed(x);
+    }
+    let mut src: Vec<&Tensor> = convs.iter().map(|c| &c.weight).collect();
+    src.extend(convs.iter().filter_map(|c| c.bias.as_ref()));
+    let prep = cache.get(&src, || {
+        let (o, ci) = (convs[0].spec.out_channels, convs[0].spec.in_channels);
+        let span = |c: &Conv2d, axis: usize| {
+            let k = if axis == 0 {
+                c.spec.kernel.0
+            } else {
+                c.spec.kernel.1
+            };
+            c.spec.dilation * (k - 1) + 1
+        };
+        let kh = convs.iter().map(|c| span(c, 0)).max().unwrap_or(1);
+        let kw = convs.iter().map(|c| span(c, 1)).max().unwrap_or(1);
+        let mut w = vec![0f32; o * ci * kh * kw];
+        let mut bias = vec![0f32; o];
+        for c in convs {
+            let (ckh, ckw) = c.spec.kernel;
+            let d = c.spec.dilation;
+            // Offsets that centre this conv's dilated kernel in the big one.
+            let (oy, ox) = ((kh - span(c, 0)) / 2, (kw - span(c, 1)) / 2);
+            let cw: Vec<f32> = c.weight.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?;
+            for (i, v) in cw.iter().enumerate() {
+                let (oc, a, b) = (i / (ckh * ckw), (i / ckw) % ckh, i % ckw);
+                w[(oc * kh + oy + d * a) * kw + ox + d * b] += v;
+            }
+            if let Some(b) = &c.bias {
+                let bv: Vec<f32> = b.to_dtype(DType::F32)?.to_vec1()?;
+                bias.iter_mut().zip(&bv).for_each(|(s, v)| *s += v);
+            }
+        }
+        let dev = convs[0].weight.device();
+        let w = Tensor::from_vec(w, (o, ci, kh, kw), dev)?;
+        let b = Tensor::from_vec(bias, o, dev)?;
+        let p = ConvParams {
+            stride: 1,
+            padding: ((kh - 1) / 2, (kw - 1) / 2),
+            dilation: 1,
+        };
+        Prepared::conv(&w, Some(&b), p, None)
+    })?;
+    let Some(prep) = prep else {
+        return summed(x);
+    };
+    let y = prep.forward(x, Act::None, None)?;
+    for (i, c) in convs.iter().enumerate() {
+        let share = if i == 0 { convs.len() } else { 0 };
+        c.record_share(x, &y, share)?;
+    }
+    Ok(y)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -386,5 +468,45 @@ mod tests {
         let y2 = conv.forward_fused(&x, Some(&bn), Act::Gelu, None).unwrap();
         let d = (y1 - y2).unwrap().abs().unwrap().max_all().unwrap();
         assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0);
+    }
+
+    #[test]
+    fn summed_convs_equal_the_sum_of_the_convs() {
+        // CFAM's three dilated 3x3 convs, and a mix of kernel shapes whose
+        // spans differ per axis, against the sum of the separate convs.
+        let dev = Device::Cpu;
+        let x = Tensor::rand(-1f32, 1f32, (2, 5, 13, 11), &dev).unwrap();
+        let sets: [&[(usize, usize, usize)]; 2] = [
+            &[(3, 3, 1), (3, 3, 2), (3, 3, 3)],
+            &[(1, 5, 1), (5, 1, 1), (1, 1, 1), (3, 3, 2)],
+        ];
+        for set in sets {
+            let varmap = candle_nn::VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+            for (i, &(kh, kw, d)) in set.iter().enumerate() {
+                let spec = ConvSpec::new(5, 6, 1).kernel_hw(kh, kw).dilation(d).same();
+                Conv2d::new(vb.pp(i.to_string()), spec).unwrap();
+            }
+            let tensors = crate::model::weights::constants_of(&varmap).unwrap();
+            let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
+            let convs: Vec<Conv2d> = set
+                .iter()
+                .enumerate()
+                .map(|(i, &(kh, kw, d))| {
+                    let spec = ConvSpec::new(5, 6, 1).kernel_hw(kh, kw).dilation(d).same();
+                    Conv2d::new(vb.pp(i.to_string()), spec).unwrap()
+                })
+                .collect();
+            let refs: Vec<&Conv2d> = convs.iter().collect();
+            let cache = PrepCache::default();
+            let ours = forward_summed(&refs, &cache, &x).unwrap();
+            assert_eq!(format!("{cache:?}"), "PrepCache(ready)");
+            let mut want = convs[0].forward(&x).unwrap();
+            for c in &convs[1..] {
+                want = (want + c.forward(&x).unwrap()).unwrap();
+            }
+            let d = (ours - want).unwrap().abs().unwrap().max_all().unwrap();
+            assert!(d.to_scalar::<f32>().unwrap() < 1e-5, "{set:?}: {d}");
+        }
     }
 }

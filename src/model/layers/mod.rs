@@ -10,7 +10,7 @@ mod conv_transpose;
 mod ops;
 
 pub use batch_norm::BatchNorm2d;
-pub use conv::{forward_stacked, Conv2d, ConvSpec};
+pub use conv::{forward_stacked, forward_summed, Conv2d, ConvSpec};
 pub use conv_transpose::{ConvTranspose2d, ConvTransposeSpec};
 pub use ops::{
     cat_channels, dropout_state, gelu_tanh, resize_bilinear, set_dropout_seed, to_f32, Dropout,

@@ -12,8 +12,10 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::blocks::{adaptive_max_pool2d, global_avg_max};
-use crate::kernels::{self, gates, Act};
-use crate::model::layers::{cat_channels, gelu_tanh, resize_bilinear, Conv2d, ConvSpec, Linear};
+use crate::kernels::{self, gates, Act, PrepCache};
+use crate::model::layers::{
+    cat_channels, forward_summed, gelu_tanh, resize_bilinear, Conv2d, ConvSpec, Linear,
+};
 
 /// Widths of a CFAM.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,6 +35,8 @@ pub struct CfamConfig {
 pub struct Cfam {
     reduce: [Conv2d; 3],
     dilated: Vec<Conv2d>,
+    /// The three dilated convs packed as one (see [`forward_summed`]).
+    dilated_sum: PrepCache,
     spatial: Conv2d,
     fc1: Linear,
     fc2: Linear,
@@ -63,6 +67,7 @@ impl Cfam {
         Ok(Cfam {
             reduce: [reduce_one(0)?, reduce_one(1)?, reduce_one(2)?],
             dilated,
+            dilated_sum: PrepCache::default(),
             spatial: Conv2d::new(vb.pp("spatial"), ConvSpec::new(2, 1, 1))?,
             fc1: Linear::new(vb.pp("fc1"), fused, hidden, true)?,
             fc2: Linear::new(vb.pp("fc2"), hidden, fused, true)?,
@@ -83,7 +88,7 @@ impl Cfam {
 
     /// `(X1, X2, X3) -> (X4, X5)`; X4 has X2's spatial size, X5 has X1's.
     /// At inference on CPU the convs run fused (cached weights, the dilated
-    /// sum as residuals) and the gates as one-pass kernels ([`gates`]); the
+    /// sum as one conv) and the gates as one-pass kernels ([`gates`]); the
     /// composed candle ops remain for training (autograd) and other devices.
     pub fn forward_t(
         &self,
@@ -109,10 +114,16 @@ impl Cfam {
         let r3 = resize_bilinear(&conv(&self.reduce[2], x3, None)?, h, w, false)?;
         let f = cat_channels(&[&r1, &r2, &r3])?;
 
-        let mut s = conv(&self.dilated[0], &f, None)?;
-        for c in &self.dilated[1..] {
-            s = conv(c, &f, Some(&s))?;
-        }
+        let s = if fast {
+            let convs: Vec<&Conv2d> = self.dilated.iter().collect();
+            forward_summed(&convs, &self.dilated_sum, &f)?
+        } else {
+            let mut s = conv(&self.dilated[0], &f, None)?;
+            for c in &self.dilated[1..] {
+                s = conv(c, &f, Some(&s))?;
+            }
+            s
+        };
         let (n, c) = (f.dim(0)?, f.dim(1)?);
         let g = if fast {
             let wv: Vec<f32> = self.spatial.weight().flatten_all()?.to_vec1()?;
@@ -140,7 +151,12 @@ impl Cfam {
             (fs + f.broadcast_mul(&channel.reshape((n, c, 1, 1))?)?)?
         };
         let x5 = conv(&self.out_x5, &g, None)?;
-        let x4 = conv(&self.out_x4, &adaptive_max_pool2d(&g, h2, w2)?, None)?;
+        let pooled = if fast && h % h2 == 0 && w % w2 == 0 {
+            gates::max_pool(&g, (h / h2, w / w2))?
+        } else {
+            adaptive_max_pool2d(&g, h2, w2)?
+        };
+        let x4 = conv(&self.out_x4, &pooled, None)?;
         Ok((x4, x5))
     }
 }
