@@ -116,6 +116,10 @@ fn conv2d_matches_candle_forward_and_gradients() {
         conv_case(n, (9, 7, 10), (3, 1, 1), cp(1, (0, 0), 1), 1);
         conv_case(n, (5, 9, 8), (4, 2, 2), cp(1, (0, 0), 1), 1);
     }
+    // Wider than one channel chunk of the tile kernel (64): 40 channels at
+    // stride 2 are 160 engine channels (64 + 64 + 32), 70 at stride 1 are 64 + 6.
+    conv_case(1, (40, 9, 11), (12, 4, 4), cp(2, (1, 1), 1), 1);
+    conv_case(2, (70, 7, 6), (9, 3, 3), cp(1, (1, 1), 1), 1);
     // CFAM's dilated 3x3s, GG-CNN2's dilated 5x5s and 11x11.
     for d in [2, 3] {
         conv_case(2, (6, 13, 12), (6, 3, 3), cp(1, (d, d), d), 1);
