@@ -21,6 +21,7 @@ mod engine;
 pub mod gates;
 mod micro;
 mod ops;
+pub mod resize;
 mod winograd;
 
 use std::sync::{Arc, OnceLock};
@@ -31,6 +32,7 @@ pub use batch_norm::{batch_norm_train, BatchStats};
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
 use engine::{Packed, Unfilled};
+pub(crate) use resize::resize_bilinear;
 
 /// Threads the kernels use: the rayon global pool's size.
 pub fn num_threads() -> usize {

@@ -120,53 +120,21 @@ pub fn gelu_tanh(x: &Tensor) -> Result<Tensor> {
 
 /// Bilinear resize of `[N, C, H, W]` to `(out_h, out_w)`, PyTorch
 /// `F.interpolate(mode="bilinear")` semantics for either `align_corners`.
-///
-/// Written as two matrix products with interpolation matrices so that it has a
-/// backward pass (candle's `upsample_bilinear2d` has none) and batches cleanly.
+/// Both forms have a backward pass (candle's `upsample_bilinear2d` has none).
 pub fn resize_bilinear(
     x: &Tensor,
     out_h: usize,
     out_w: usize,
     align_corners: bool,
 ) -> Result<Tensor> {
-    let (n, c, h, w) = x.dims4()?;
+    let (_, _, h, w) = x.dims4()?;
     if (h, w) == (out_h, out_w) {
         return Ok(x.clone());
     }
-    let dev = x.device();
-    let ah = Tensor::from_vec(interp_matrix(h, out_h, align_corners), (out_h, h), dev)?
-        .to_dtype(x.dtype())?;
-    let awt = Tensor::from_vec(interp_matrix(w, out_w, align_corners), (out_w, w), dev)?
-        .to_dtype(x.dtype())?
-        .t()?;
-    let flat = x.reshape((n * c, h, w))?;
-    // [out_h, h] x [nc, h, w] -> [nc, out_h, w]; then x [w, out_w] -> [nc, out_h, out_w]
-    let rows = ah.broadcast_left(n * c)?.matmul(&flat.contiguous()?)?;
-    let out = rows.broadcast_matmul(&awt.contiguous()?)?;
-    out.reshape((n, c, out_h, out_w))
-}
-
-/// Row-stochastic `[out, inp]` matrix of 1-D linear interpolation weights.
-fn interp_matrix(inp: usize, out: usize, align_corners: bool) -> Vec<f32> {
-    let mut m = vec![0f32; out * inp];
-    for o in 0..out {
-        let src = if align_corners {
-            if out > 1 {
-                o as f64 * (inp as f64 - 1.0) / (out as f64 - 1.0)
-            } else {
-                0.0
-            }
-        } else {
-            // Half-pixel centres, clamped at 0 as PyTorch does.
-            ((o as f64 + 0.5) * inp as f64 / out as f64 - 0.5).max(0.0)
-        };
-        let i0 = (src.floor() as usize).min(inp - 1);
-        let i1 = (i0 + 1).min(inp - 1);
-        let frac = (src - i0 as f64) as f32;
-        m[o * inp + i0] += 1.0 - frac;
-        m[o * inp + i1] += frac;
+    if kernels::serves(&[x]) {
+        return kernels::resize_bilinear(x, out_h, out_w, align_corners);
     }
-    m
+    kernels::resize::resize_by_matrices(x, out_h, out_w, align_corners)
 }
 
 /// Concatenate along channels, checking spatial sizes agree (a silent broadcast
