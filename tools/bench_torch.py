@@ -17,6 +17,8 @@ resizing align_corners=False, pooling adaptive max.
     # timing: PyTorch eager NCHW, channels_last, ONNX Runtime (CPU EP)
     python3 tools/bench_torch.py --model mcfg-net --weights w.safetensors \
         --batch 1,8 --threads 2 --runs 5 --warmup 1 --format json
+    # per-layer times of channels_last (leaf modules; compare `graspd bench forward --layers`)
+    python3 tools/bench_torch.py --model mcfg-net --weights w.safetensors --batch 1 --layers
 
 Needs: pip install torch onnx onnxruntime onnxscript safetensors numpy
 """
@@ -291,6 +293,43 @@ def time_fn(fn, warmup, runs):
     return out
 
 
+def layer_times(net, x, warmup, runs):
+    """Median wall time of every leaf module's forward (ms), in call order,
+    and of the whole forward. Eager CPU ops are synchronous, so a forward
+    hook's clock brackets the module's own work; what runs between modules
+    (concatenations, additions, resizes, activations written as functions)
+    is the gap between the leaves' sum and the whole forward."""
+    torch = _torch()
+    times, order, start = {}, [], {}
+
+    def pre(name):
+        def hook(_module, _inputs):
+            start[name] = time.perf_counter()
+        return hook
+
+    def post(name):
+        def hook(_module, _inputs, _output):
+            times.setdefault(name, []).append((time.perf_counter() - start[name]) * 1e3)
+            if name not in order:
+                order.append(name)
+        return hook
+
+    handles = []
+    for name, m in net.named_modules():
+        if name and not list(m.children()):
+            handles += [m.register_forward_pre_hook(pre(name)), m.register_forward_hook(post(name))]
+    try:
+        with torch.inference_mode():
+            for _ in range(warmup):
+                net(x)
+            times.clear()
+            total = time_fn(lambda: net(x), 0, runs)
+    finally:
+        for h in handles:
+            h.remove()
+    return [(n, statistics.median(times[n])) for n in order], statistics.median(total)
+
+
 def export_onnx(net, x, path):
     # The exporter reports progress on stdout, which carries our JSON.
     with contextlib.redirect_stdout(sys.stderr):
@@ -361,6 +400,8 @@ def main():
     ap.add_argument("--peers", default="torch_nchw,torch_channels_last,ort")
     ap.add_argument("--format", default="text", choices=["text", "json"])
     ap.add_argument("--onnx-dir", help="keep exported ONNX files here and reuse them")
+    ap.add_argument("--layers", action="store_true",
+                    help="per-layer times of PyTorch channels_last at the first --batch")
     args = ap.parse_args()
 
     torch = _torch()
@@ -415,6 +456,22 @@ def main():
         print(json.dumps(report))
         if worst > args.tol:
             sys.exit(f"parity FAILED for {name}: worst scaled diff {worst:.3g} > {args.tol}")
+        return
+
+    if args.layers:
+        b = int(args.batch.split(",")[0])
+        x = torch.from_numpy(
+            np.random.default_rng(b).uniform(-1, 1, (b, c, args.size, args.size)).astype(np.float32))
+        cl = net.to(memory_format=torch.channels_last)
+        rows, total = layer_times(cl, x.to(memory_format=torch.channels_last), args.warmup, args.runs)
+        print(f"PyTorch channels_last {name} at {args.size}x{args.size}, batch {b}, "
+              f"{args.threads} threads, ms per frame (median of {args.runs})")
+        for n, ms in rows:
+            print(f"{n:<30} {ms / b:9.3f}")
+        leaves = sum(ms for _, ms in rows)
+        print(f"{'sum of layers':<30} {leaves / b:9.3f}")
+        print(f"{'between layers':<30} {(total - leaves) / b:9.3f}")
+        print(f"{'forward':<30} {total / b:9.3f}")
         return
 
     peers = [p for p in args.peers.split(",") if p]

@@ -3,7 +3,7 @@
 # side on this machine: same weights (checked for parity first), same thread
 # count, the tools alternating per model, batch and round so drifting load
 # hits all of them alike. Prints a markdown table, the sgemm peak measured by
-# graspd in the same runs, and MCFG-Net's per-layer timings.
+# graspd in the same runs, and MCFG-Net's per-layer timings in graspd and PyTorch.
 #
 #   tools/bench_vs_peers.sh [--threads 2] [--rounds 2] [--runs 5] [--warmup 1]
 #                           [--batches 1,8] [--models mcfg,grc16,grc32] [--no-build]
@@ -87,6 +87,9 @@ if [ -f "$WORK/mcfg.safetensors" ]; then
   echo "# per-layer timings of MCFG-Net" >&2
   "$G" bench forward --model mcfg-net --variant full --weights "$WORK/mcfg.safetensors" --batch 1 \
     --runs 3 --warmup 1 --threads "$THREADS" --layers > "$WORK/layers_mcfg.txt" 2>>"$LOG"
+  python3 "$ROOT/tools/bench_torch.py" --model mcfg-net --variant full --modality rgbd --size 224 \
+    --weights "$WORK/mcfg.safetensors" --batch 1 --runs 3 --warmup 1 --threads "$THREADS" \
+    --layers > "$WORK/layers_mcfg_torch.txt" 2>>"$LOG"
 fi
 
 python3 - "$WORK" "$THREADS" <<'EOF'
@@ -143,4 +146,8 @@ if os.path.exists(layers):
     print()
     print("MCFG-Net per-layer timings (batch 1):")
     print(open(layers).read())
+torch_layers = os.path.join(work, "layers_mcfg_torch.txt")
+if os.path.exists(torch_layers):
+    print("The same layers in PyTorch (BatchNorm separate, not folded):")
+    print(open(torch_layers).read())
 EOF
