@@ -521,13 +521,22 @@ unsafe fn output_rows<'a>(
                 lin(fuy, a, |x| mv(x * T + y));
             }
         }
-        for u in 0..3 {
-            for (vv, a) in AT.iter().enumerate() {
-                let mut y = [0f32; L];
-                lin(&mut y, a, |k| &f[u][k]);
-                let row = &mut rows[u * 3 * tx..][..3 * tx];
+        for (u, fu) in f.iter().enumerate() {
+            let mut y = [[0f32; L]; 3];
+            for (yv, a) in y.iter_mut().zip(&AT) {
+                lin(yv, a, |k| &fu[k]);
+            }
+            let row = &mut rows[u * 3 * tx..][..3 * tx];
+            if lanes == L {
+                let dst: &mut [f32; 3 * L] = (&mut row[3 * j0..3 * j0 + 3 * L])
+                    .try_into()
+                    .expect("48 columns");
+                interleave3(&y, dst);
+            } else {
                 for l in 0..lanes {
-                    row[3 * (j0 + l) + vv] = y[l];
+                    for (vv, yv) in y.iter().enumerate() {
+                        row[3 * (j0 + l) + vv] = yv[l];
+                    }
                 }
             }
         }
@@ -544,6 +553,65 @@ unsafe fn output_rows<'a>(
         let dst = std::slice::from_raw_parts_mut(out.ptr().add(base) as *mut MaybeUninit<f32>, len);
         let r = res.map(|r| &r[base..base + len]);
         finish_row(dst, &rows[u * 3 * tx..][..len], bias, act, r);
+    }
+}
+
+/// `dst[3l + v] = y[v][l]`: a tile group's three output columns, interleaved.
+/// Scalar stride-3 stores here were a large part of the output transform;
+/// AVX-512 does it with six two-source permutes.
+fn interleave3(y: &[[f32; L]; 3], dst: &mut [f32; 3 * L]) {
+    #[cfg(target_arch = "x86_64")]
+    if micro::available() {
+        // SAFETY: AVX-512F was detected (`micro::available`).
+        unsafe { interleave3_avx512(y, dst) };
+        return;
+    }
+    for l in 0..L {
+        for v in 0..3 {
+            dst[3 * l + v] = y[v][l];
+        }
+    }
+}
+
+/// Permute indices for output vector `q` of [`interleave3`]: the first picks
+/// the `y[0]` / `y[1]` lanes (16 + l for `y[1]`), the second keeps those
+/// (lane k) and brings in the `y[2]` lanes (16 + l).
+const fn interleave3_index(q: usize, second: bool) -> [i32; L] {
+    let mut idx = [0i32; L];
+    let mut k = 0;
+    while k < L {
+        let g = q * L + k;
+        let (l, v) = ((g / 3) as i32, g % 3);
+        idx[k] = match (second, v) {
+            (false, 0) => l,
+            (false, 1) => 16 + l,
+            (false, _) => 0,
+            (true, 2) => 16 + l,
+            (true, _) => k as i32,
+        };
+        k += 1;
+    }
+    idx
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn interleave3_avx512(y: &[[f32; L]; 3], dst: &mut [f32; 3 * L]) {
+    use std::arch::x86_64::*;
+    const IDX: [[[i32; L]; 2]; 3] = [
+        [interleave3_index(0, false), interleave3_index(0, true)],
+        [interleave3_index(1, false), interleave3_index(1, true)],
+        [interleave3_index(2, false), interleave3_index(2, true)],
+    ];
+    let (a, b, c) = (
+        _mm512_loadu_ps(y[0].as_ptr()),
+        _mm512_loadu_ps(y[1].as_ptr()),
+        _mm512_loadu_ps(y[2].as_ptr()),
+    );
+    for (q, [first, second]) in IDX.iter().enumerate() {
+        let ab = _mm512_permutex2var_ps(a, _mm512_loadu_si512(first.as_ptr().cast()), b);
+        let abc = _mm512_permutex2var_ps(ab, _mm512_loadu_si512(second.as_ptr().cast()), c);
+        _mm512_storeu_ps(dst.as_mut_ptr().add(q * L), abc);
     }
 }
 
@@ -645,6 +713,17 @@ mod tests {
                 worst / scale < 1e-5,
                 "case {case} (k {k}): {worst} of {scale}"
             );
+        }
+    }
+
+    #[test]
+    fn interleave3_puts_column_v_of_tile_l_at_3l_plus_v() {
+        let y: [[f32; L]; 3] =
+            std::array::from_fn(|v| std::array::from_fn(|l| (10 * l + v) as f32));
+        let mut dst = [0f32; 3 * L];
+        interleave3(&y, &mut dst);
+        for (k, &d) in dst.iter().enumerate() {
+            assert_eq!(d, (10 * (k / 3) + k % 3) as f32, "column {k}");
         }
     }
 
