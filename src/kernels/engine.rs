@@ -328,6 +328,17 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
     let row_bytes = 4 * wp * (m + kc);
     let r = band_rows(g.gh, g.n, row_bytes, 1 << 20);
     let nb = g.gh.div_ceil(r);
+    // The GEMM path's taps, listed once rather than per band.
+    let live: Vec<(usize, usize)> = match (&w.micro, &w.taps) {
+        (Some(_), _) => Vec::new(),
+        (None, Some(t)) => t
+            .iter()
+            .flat_map(|(a, bs)| bs.iter().map(|&b| (*a, b)))
+            .collect(),
+        (None, None) => (0..g.kh)
+            .flat_map(|a| (0..g.kw).map(move |b| (a, b)))
+            .collect(),
+    };
     (0..g.n * nb).into_par_iter().for_each(|t| {
         let (n, gy0) = (t / nb, (t % nb) * r);
         let rows = r.min(g.gh - gy0);
@@ -362,15 +373,6 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                 epi.apply(n, gy0, rows, z, cols, wp);
                 return;
             }
-            let live: Vec<(usize, usize)> = match &w.taps {
-                Some(t) => t
-                    .iter()
-                    .flat_map(|(a, bs)| bs.iter().map(|&b| (*a, b)))
-                    .collect(),
-                None => (0..g.kh)
-                    .flat_map(|a| (0..g.kw).map(move |b| (a, b)))
-                    .collect(),
-            };
             if live.is_empty() {
                 // All-zero weights: no product to accumulate into z.
                 z.fill(0.0);
