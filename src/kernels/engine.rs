@@ -131,15 +131,8 @@ pub(crate) fn padded<'a>(x: &'a [f32], g: &Geom) -> std::borrow::Cow<'a, [f32]> 
                 }
                 dst[j0 + len..].fill(MaybeUninit::new(0.0));
             } else {
-                for (j, d) in dst.iter_mut().enumerate() {
-                    let xx = (s * j + rx) as isize - g.left;
-                    let v = if xx >= 0 && (xx as usize) < g.w {
-                        row[xx as usize]
-                    } else {
-                        0.0
-                    };
-                    d.write(v);
-                }
+                // Padded column j is input column s*j + rx - left.
+                super::strided::gather(dst, row, rx as isize - g.left, s);
             }
         }
     });
@@ -177,15 +170,6 @@ impl Unfilled {
         // the layout of `f32`, and the caller vouches that all are written.
         Vec::from_raw_parts(v.as_mut_ptr() as *mut f32, v.len(), v.capacity())
     }
-}
-
-/// Initialised floats as write slots (for kernels that also write into
-/// buffers that are not [`Unfilled`]).
-#[cfg(test)]
-pub(crate) fn slots(v: &mut [f32]) -> &mut [MaybeUninit<f32>] {
-    // SAFETY: `MaybeUninit<f32>` has the layout of `f32`, and every value
-    // written through the view is a valid `f32`.
-    unsafe { &mut *(v as *mut [f32] as *mut [MaybeUninit<f32>]) }
 }
 
 /// `dst[m x n] (= dst +) lhs[m x k] * rhs[k x n]`, strides in elements.

@@ -22,6 +22,7 @@ pub mod gates;
 mod micro;
 mod ops;
 pub mod resize;
+mod strided;
 mod winograd;
 
 use std::sync::{Arc, OnceLock};

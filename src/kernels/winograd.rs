@@ -28,6 +28,7 @@ use rayon::prelude::*;
 use super::eltwise::{finish_row, Act};
 use super::engine::{self, with_scratch, Epilogue, Geom, Packed, SyncPtr};
 use super::micro;
+use super::strided;
 
 const T: usize = 5;
 const XI: usize = T * T;
@@ -393,30 +394,17 @@ unsafe fn input_row(
     let ix = js.len();
     let width = ix.div_ceil(L) * L + 1;
     let mut ph = vec![0f32; T * 3 * width];
-    let mut padded = vec![0f32; 3 * width];
     // Padded column p = 3 * js.start + q is input column p - left.
     let first = (3 * js.start) as isize - g.left;
-    let q0 = (-first).max(0) as usize;
-    let x0 = first.max(0) as usize;
-    let span = if q0 < padded.len() && x0 < g.w {
-        (padded.len() - q0).min(g.w - x0)
-    } else {
-        0
-    };
     for r in 0..T {
         let y = (3 * i + r) as isize - g.top;
         if y < 0 || y >= g.h as isize {
             continue;
         }
         let row = &src[y as usize * g.w..][..g.w];
-        padded.fill(0.0);
-        padded[q0..q0 + span].copy_from_slice(&row[x0..x0 + span]);
-        let (p0, rest) = ph[r * 3 * width..][..3 * width].split_at_mut(width);
-        let (p1, p2) = rest.split_at_mut(width);
-        for (j, t) in padded.chunks_exact(3).enumerate() {
-            p0[j] = t[0];
-            p1[j] = t[1];
-            p2[j] = t[2];
+        let phases = strided::slots(&mut ph[r * 3 * width..][..3 * width]);
+        for (k, p) in phases.chunks_exact_mut(width).enumerate() {
+            strided::gather(p, row, first + k as isize, 3);
         }
     }
     for j0 in (0..ix).step_by(L) {
@@ -688,7 +676,7 @@ mod tests {
                 &x,
                 &g,
                 &packed,
-                engine::slots(&mut direct),
+                strided::slots(&mut direct),
                 Some(&bias),
                 Act::Relu,
                 Some(&res),
@@ -699,7 +687,7 @@ mod tests {
             wino.forward(
                 &x,
                 &g,
-                engine::slots(&mut ours),
+                strided::slots(&mut ours),
                 &bias,
                 Act::Relu,
                 Some(&res),
