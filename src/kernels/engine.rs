@@ -162,6 +162,16 @@ impl Unfilled {
         &mut self.0
     }
 
+    /// The elements as floats, for a buffer that is reused after this read.
+    ///
+    /// # Safety
+    /// Every element must have been written.
+    pub unsafe fn assume_init_ref(&self) -> &[f32] {
+        // SAFETY: `MaybeUninit<f32>` has the layout of `f32`; the caller
+        // vouches that all are written.
+        std::slice::from_raw_parts(self.0.as_ptr() as *const f32, self.0.len())
+    }
+
     /// # Safety
     /// Every element must have been written.
     pub unsafe fn assume_init(self) -> Vec<f32> {
@@ -300,6 +310,14 @@ impl Packed {
 /// (row stride `zld`) for grid rows `gy0..gy0 + rows` of image `n`.
 pub(crate) trait Epilogue: Sync {
     fn apply(&self, n: usize, gy0: usize, rows: usize, z: &mut [f32], zld: usize, wp: usize);
+
+    /// Where the engine may write the products itself instead of handing
+    /// bands to [`Epilogue::apply`]: `[n][m][gh * wp]` floats from this
+    /// pointer, garbage columns included. For consumers that only re-read
+    /// the products (Winograd's points), this saves copying every band.
+    fn target(&self) -> Option<SyncPtr> {
+        None
+    }
 }
 
 /// `z = conv(x)` band by band on the engine, handing each band to `epi`.
@@ -327,7 +345,18 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
         let (n, gy0) = (t / nb, (t % nb) * r);
         let rows = r.min(g.gh - gy0);
         let cols = rows * wp;
-        with_scratch(m * cols, |z| {
+        // z: the band's products, `m` rows of stride zld.
+        let (target, zld) = match epi.target() {
+            // SAFETY: rows gy0..gy0 + rows of every channel of image n lie in
+            // the target (see `Epilogue::target`) and belong to this band only.
+            Some(p) => (
+                Some(unsafe { p.ptr().add((n * m * g.gh + gy0) * wp) }),
+                g.gh * wp,
+            ),
+            None => (None, cols),
+        };
+        with_scratch(if target.is_some() { 0 } else { m * cols }, |scratch| {
+            let z = target.unwrap_or(scratch.as_mut_ptr());
             let img = &xp[n * kc * plane..];
             #[cfg(target_arch = "x86_64")]
             if let Some(mw) = &w.micro {
@@ -342,37 +371,33 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                     wp,
                 };
                 // SAFETY: `micro` is only packed where AVX-512F was detected;
-                // the band's reads stay inside the padded buffer (see `padded`).
-                unsafe {
-                    micro::all_rows(
-                        &walk,
-                        mw,
-                        m,
-                        img[gy0 * wp..].as_ptr(),
-                        cols,
-                        z.as_mut_ptr(),
-                        cols,
-                    )
+                // the band's reads stay inside the padded buffer (see `padded`),
+                // and z has m rows of stride zld with cols floats each.
+                unsafe { micro::all_rows(&walk, mw, m, img[gy0 * wp..].as_ptr(), cols, z, zld) }
+                if target.is_none() {
+                    epi.apply(n, gy0, rows, scratch, cols, wp);
                 }
-                epi.apply(n, gy0, rows, z, cols, wp);
                 return;
             }
             if live.is_empty() {
                 // All-zero weights: no product to accumulate into z.
-                z.fill(0.0);
+                for mi in 0..m {
+                    // SAFETY: row mi of z holds cols floats (as above).
+                    unsafe { std::ptr::write_bytes(z.add(mi * zld), 0, cols) };
+                }
             }
             for (i, &(a, b)) in live.iter().enumerate() {
                 let tap = a * g.kw + b;
                 let off = (gy0 + a * g.dh) * wp + b * g.dw;
                 // SAFETY: reads stay within the padded buffer plus its slack
-                // (see `padded`); z has m * cols elements.
+                // (see `padded`); z has m rows of stride zld with cols floats.
                 unsafe {
                     sgemm(
                         m,
                         cols,
                         kc,
-                        z.as_mut_ptr(),
-                        cols as isize,
+                        z,
+                        zld as isize,
                         1,
                         i > 0,
                         w.data[tap * m * kc..].as_ptr(),
@@ -385,7 +410,9 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                     )
                 }
             }
-            epi.apply(n, gy0, rows, z, cols, wp);
+            if target.is_none() {
+                epi.apply(n, gy0, rows, scratch, cols, wp);
+            }
         });
     });
 }

@@ -26,7 +26,7 @@ use std::mem::MaybeUninit;
 use rayon::prelude::*;
 
 use super::eltwise::{finish_row, Act};
-use super::engine::{self, with_scratch, Epilogue, Geom, Packed, SyncPtr};
+use super::engine::{self, with_scratch, Epilogue, Geom, Packed, SyncPtr, Unfilled};
 use super::micro;
 use super::strided;
 
@@ -192,10 +192,18 @@ impl Winograd {
     ) {
         let (ty, tx) = (g.gh.div_ceil(3), g.gw.div_ceil(3));
         let (iy, ix) = (ty + self.q - 1, tx + self.q - 1);
-        let (plane_in, plane_out) = (iy * ix, ty * tx);
-        // Slack: the engine's wrap-around columns read up to q-1 past a plane.
-        let mut v = vec![0f32; XI * self.kc * plane_in + ix + self.q];
-        let mut mm = vec![0f32; XI * self.m * plane_out];
+        // The engine writes each point's products at its padded row width ix
+        // (garbage past tx), straight into mm.
+        let (plane_in, plane_out) = (iy * ix, ty * ix);
+        // Both buffers are wholly written before they are read (every (c, i)
+        // row of every point by the input transform, every band by the
+        // engine), so neither is zero-filled: for a 9x9 layer at 224 that was
+        // over 50 MB of memset per frame. Slack: the engine's wrap-around
+        // columns read up to q-1 past a plane, and must not meet NaN.
+        let v_len = XI * self.kc * plane_in;
+        let mut v = Unfilled::new(v_len + ix + self.q);
+        v.slots()[v_len..].fill(MaybeUninit::new(0.0));
+        let mut mm = Unfilled::new(XI * self.m * plane_out);
         let grid = Geom {
             n: 1,
             c: self.kc,
@@ -215,7 +223,7 @@ impl Winograd {
         let out_len = self.m * g.gh * g.gw;
         for n in 0..g.n {
             let img = &x[n * img_len..][..img_len];
-            let vp = SyncPtr(v.as_mut_ptr());
+            let vp = SyncPtr(v.slots().as_mut_ptr() as *mut f32);
             (0..self.kc * iy).into_par_iter().for_each(|t| {
                 let (c, i) = (t / iy, t % iy);
                 // SAFETY: each (c, i) row of every point's plane is this task's only.
@@ -232,19 +240,21 @@ impl Winograd {
                     )
                 };
             });
+            // SAFETY: the input transform above wrote every element of v.
+            let vr = unsafe { v.assume_init_ref() };
+            let mp = mm.slots().as_mut_ptr() as *mut f32;
             for (xi, w) in self.points.iter().enumerate() {
-                let epi = Collect {
-                    dst: SyncPtr(mm[xi * self.m * plane_out..].as_mut_ptr()),
-                    ty,
-                    tx,
-                };
-                engine::forward(&v[xi * self.kc * plane_in..], &grid, w, &epi);
+                // SAFETY: point xi's products are `[m][ty * ix]` from here.
+                let epi = Direct(SyncPtr(unsafe { mp.add(xi * self.m * plane_out) }));
+                engine::forward(&vr[xi * self.kc * plane_in..], &grid, w, &epi);
             }
+            // SAFETY: the engine wrote every band of every point.
+            let mm = unsafe { mm.assume_init_ref() };
             let res = residual.map(|r| &r[n * out_len..][..out_len]);
             let op = SyncPtr(out[n * out_len..].as_mut_ptr() as *mut f32);
             (0..self.m * ty).into_par_iter().for_each(|t| {
                 let (o, i) = (t / ty, t % ty);
-                let at = |xi: usize| &mm[(xi * self.m + o) * plane_out + i * tx..][..tx];
+                let at = |xi: usize| &mm[(xi * self.m + o) * plane_out + i * ix..][..tx];
                 // SAFETY: output rows 3i..3i+3 of channel o are this task's only.
                 unsafe { output_rows(at, g, o, i, 0..tx, op, bias[o], act, res) };
             });
@@ -603,26 +613,15 @@ unsafe fn interleave3_avx512(y: &[[f32; L]; 3], dst: &mut [f32; 3 * L]) {
     }
 }
 
-/// Copies the engine's bands (rows `m`, padded width) into `[m][ty][tx]`.
-struct Collect {
-    dst: SyncPtr,
-    ty: usize,
-    tx: usize,
-}
+/// Lets the engine write a point's products into the transform's buffer
+/// itself (see [`Epilogue::target`]): nothing is left to do per band.
+struct Direct(SyncPtr);
 
-impl Epilogue for Collect {
-    fn apply(&self, _n: usize, gy0: usize, rows: usize, z: &mut [f32], zld: usize, wp: usize) {
-        let m = z.len() / zld;
-        for mi in 0..m {
-            for r in 0..rows {
-                let src = &z[mi * zld + r * wp..][..self.tx];
-                let at = (mi * self.ty + gy0 + r) * self.tx;
-                // SAFETY: each (mi, row) of the point's plane comes from one band.
-                unsafe {
-                    std::ptr::copy_nonoverlapping(src.as_ptr(), self.dst.0.add(at), self.tx);
-                }
-            }
-        }
+impl Epilogue for Direct {
+    fn apply(&self, _: usize, _: usize, _: usize, _: &mut [f32], _: usize, _: usize) {}
+
+    fn target(&self) -> Option<SyncPtr> {
+        Some(self.0)
     }
 }
 
