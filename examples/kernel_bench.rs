@@ -177,6 +177,8 @@ fn layers(batch: usize, reps: usize) {
     convt("gr16 ct3 9x9", 16, 16, 9, 1, 4, 224);
     convt("gr32 ct3 9x9", 32, 32, 9, 1, 4, 224);
     convt("gr32 ct1", 128, 64, 4, 2, 1, 56);
+    conv("gr32 heads", 32, 4, (2, 2), 1, (0, 0), 1, 225);
+    conv("gr16 heads", 16, 4, (2, 2), 1, (0, 0), 1, 225);
 }
 
 fn main() {

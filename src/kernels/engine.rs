@@ -324,9 +324,19 @@ pub(crate) trait Epilogue: Sync {
 pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
     debug_assert_eq!(w.kc, g.kc());
     debug_assert_eq!((w.kh, w.kw), (g.kh, g.kw));
-    let xp = padded(x, g);
-    let xp: &[f32] = &xp;
     let (kc, m, wp, plane) = (g.kc(), w.m, g.wp(), g.plane());
+    // An unpadded input that lacks only the slack past its last plane (a
+    // "valid" conv such as GR-ConvNet3's 2x2 heads) is read in place; only
+    // the last band, whose garbage columns would read past it, works on a
+    // copy of its own rows. Copying the whole input for those few floats
+    // cost more than the conv.
+    let short = g.is_identity() && x.len() < g.n * kc * plane + (g.kw - 1) * g.dw;
+    let xp = if short {
+        std::borrow::Cow::Borrowed(x)
+    } else {
+        padded(x, g)
+    };
+    let xp: &[f32] = &xp;
     let row_bytes = 4 * wp * (m + kc);
     let r = band_rows(g.gh, g.n, row_bytes, 1 << 20);
     let nb = g.gh.div_ceil(r);
@@ -355,9 +365,29 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
             ),
             None => (None, cols),
         };
-        with_scratch(if target.is_some() { 0 } else { m * cols }, |scratch| {
+        // The band's input: rows gy0.. of each channel plane, and the floats
+        // its wrap-around columns read past the band.
+        let span = (rows + (g.kh - 1) * g.dh) * wp + (g.kw - 1) * g.dw;
+        let local = short && n + 1 == g.n && gy0 + rows == g.gh;
+        let stride = span.div_ceil(16) * 16;
+        let z_len = if target.is_some() { 0 } else { m * cols };
+        let copy_len = if local { kc * stride } else { 0 };
+        with_scratch(z_len + copy_len, |buf| {
+            let (scratch, copy) = buf.split_at_mut(z_len);
             let z = target.unwrap_or(scratch.as_mut_ptr());
-            let img = &xp[n * kc * plane..];
+            // img[row0 * wp..] is the band's first row; channels `plane` apart.
+            let (img, row0, plane) = if local {
+                let base = n * kc * plane + gy0 * wp;
+                for (c, dst) in copy.chunks_exact_mut(stride).enumerate() {
+                    let from = (base + c * plane).min(xp.len());
+                    let have = (xp.len() - from).min(span);
+                    dst[..have].copy_from_slice(&xp[from..][..have]);
+                    dst[have..].fill(0.0);
+                }
+                (&copy[..], 0, stride)
+            } else {
+                (&xp[n * kc * plane..], gy0, plane)
+            };
             #[cfg(target_arch = "x86_64")]
             if let Some(mw) = &w.micro {
                 let walk = micro::Walk {
@@ -373,7 +403,7 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                 // SAFETY: `micro` is only packed where AVX-512F was detected;
                 // the band's reads stay inside the padded buffer (see `padded`),
                 // and z has m rows of stride zld with cols floats each.
-                unsafe { micro::all_rows(&walk, mw, m, img[gy0 * wp..].as_ptr(), cols, z, zld) }
+                unsafe { micro::all_rows(&walk, mw, m, img[row0 * wp..].as_ptr(), cols, z, zld) }
                 if target.is_none() {
                     epi.apply(n, gy0, rows, scratch, cols, wp);
                 }
@@ -388,7 +418,7 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
             }
             for (i, &(a, b)) in live.iter().enumerate() {
                 let tap = a * g.kw + b;
-                let off = (gy0 + a * g.dh) * wp + b * g.dw;
+                let off = (row0 + a * g.dh) * wp + b * g.dw;
                 // SAFETY: reads stay within the padded buffer plus its slack
                 // (see `padded`); z has m rows of stride zld with cols floats.
                 unsafe {
