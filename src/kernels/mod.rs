@@ -14,6 +14,7 @@
 //! All parallel work runs on the rayon global pool.
 
 mod batch_norm;
+mod cat;
 pub mod conv;
 mod depthwise;
 pub mod eltwise;
@@ -30,6 +31,7 @@ use std::sync::{Arc, OnceLock};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor, D};
 
 pub use batch_norm::{batch_norm_train, BatchStats};
+pub use cat::cat_channels;
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
 use engine::{Packed, Unfilled};

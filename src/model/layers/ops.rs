@@ -140,7 +140,7 @@ pub fn resize_bilinear(
 /// Concatenate along channels, checking spatial sizes agree (a silent broadcast
 /// here would be an architecture bug).
 pub fn cat_channels(xs: &[&Tensor]) -> Result<Tensor> {
-    Tensor::cat(xs, 1)
+    kernels::cat_channels(xs)
 }
 
 /// Convert any float dtype to f32 (weights are stored f32; this is a guard for

@@ -10,7 +10,9 @@ use candle_nn::VarBuilder;
 
 use super::blocks::adaptive_max_pool2d;
 use crate::kernels::Act;
-use crate::model::layers::{gelu_tanh, resize_bilinear, BatchNorm2d, Conv2d, ConvSpec};
+use crate::model::layers::{
+    cat_channels, gelu_tanh, resize_bilinear, BatchNorm2d, Conv2d, ConvSpec,
+};
 
 /// Width and split of an MSFEM.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -136,7 +138,9 @@ impl ModuleT for Msfem {
                 )
             })
             .collect::<Result<Vec<_>>>()?;
-        let y = self.fuse.forward(&Tensor::cat(&outs, 1)?)?;
+        let y = self
+            .fuse
+            .forward(&cat_channels(&outs.iter().collect::<Vec<_>>())?)?;
         x + y
     }
 }
