@@ -33,6 +33,9 @@ use super::strided;
 const T: usize = 5;
 const XI: usize = T * T;
 
+/// B^T and A^T as matrices; [`bt5`] and [`at5`] are their products written
+/// out, and a test holds them equal.
+#[cfg(test)]
 const BT: [[f32; 5]; 5] = [
     [2.0, -1.0, -2.0, 1.0, 0.0],
     [0.0, -2.0, -1.0, 1.0, 0.0],
@@ -49,6 +52,7 @@ const G: [[f64; 3]; 5] = [
     [0.0, 0.0, 1.0],
 ];
 
+#[cfg(test)]
 const AT: [[f32; 5]; 3] = [
     [1.0, 1.0, 1.0, 1.0, 0.0],
     [0.0, 1.0, -1.0, 2.0, 0.0],
@@ -203,7 +207,10 @@ impl Winograd {
         let v_len = XI * self.kc * plane_in;
         let mut v = Unfilled::new(v_len + ix + self.q);
         v.slots()[v_len..].fill(MaybeUninit::new(0.0));
-        let mut mm = Unfilled::new(XI * self.m * plane_out);
+        // Slack: the output transform reads whole groups of 16 products.
+        let mm_len = XI * self.m * plane_out;
+        let mut mm = Unfilled::new(mm_len + L);
+        mm.slots()[mm_len..].fill(MaybeUninit::new(0.0));
         let grid = Geom {
             n: 1,
             c: self.kc,
@@ -254,7 +261,8 @@ impl Winograd {
             let op = SyncPtr(out[n * out_len..].as_mut_ptr() as *mut f32);
             (0..self.m * ty).into_par_iter().for_each(|t| {
                 let (o, i) = (t / ty, t % ty);
-                let at = |xi: usize| &mm[(xi * self.m + o) * plane_out + i * ix..][..tx];
+                // Readable past tx: the row's garbage columns, later rows, slack.
+                let at = |xi: usize| mm[(xi * self.m + o) * plane_out + i * ix..].as_ptr();
                 // SAFETY: output rows 3i..3i+3 of channel o are this task's only.
                 unsafe { output_rows(at, g, o, i, 0..tx, op, bias[o], act, res) };
             });
@@ -299,7 +307,8 @@ impl Winograd {
             }
             // v: [xi][c][cols] transformed input, mm: [xi][m][cols] products,
             // both wholly overwritten: the thread's scratch, not fresh zeros.
-            with_scratch(XI * (kc + m) * cols, |buf| {
+            // Slack after mm: the output transform reads whole groups of 16.
+            with_scratch(XI * (kc + m) * cols + L, |buf| {
                 let (v, mm) = buf.split_at_mut(XI * kc * cols);
                 let vp = SyncPtr(v.as_mut_ptr());
                 for c in 0..kc {
@@ -322,7 +331,8 @@ impl Winograd {
                     // SAFETY: image n's output lies inside `out`.
                     let op = SyncPtr(unsafe { op.ptr().add(n * out_len) });
                     for o in 0..m {
-                        let at = |xi: usize| &mm[(xi * m + o) * cols + col..][..jb - ja];
+                        // Readable past jb - ja: later columns and rows, slack.
+                        let at = |xi: usize| mm[(xi * m + o) * cols + col..].as_ptr();
                         // SAFETY: the piece's output columns belong to this task only.
                         unsafe { output_rows(at, g, o, i, ja..jb, op, bias[o], act, res) };
                     }
@@ -397,6 +407,58 @@ unsafe fn input_row(
     xi_stride: usize,
     off: usize,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        return input_row_v4(img, g, c, i, js, dst, xi_stride, off);
+    }
+    input_row_body::<false>(img, g, c, i, js, dst, xi_stride, off)
+}
+
+/// [`input_row`] compiled for AVX-512: the 16-lane arithmetic of the
+/// transform is then one instruction per step, where the baseline build
+/// spends four SSE ones (the transforms were most of a 128-channel layer).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn input_row_v4(
+    img: &[f32],
+    g: &Geom,
+    c: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    dst: SyncPtr,
+    xi_stride: usize,
+    off: usize,
+) {
+    input_row_body::<true>(img, g, c, i, js, dst, xi_stride, off)
+}
+
+/// Whether the AVX-512 builds of the transforms may run (not under
+/// `GRASPD_KERNELS=gemm`, so that setting also tests the baseline build).
+#[cfg(target_arch = "x86_64")]
+fn avx512() -> bool {
+    static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *OK.get_or_init(|| {
+        micro::available()
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+    })
+}
+
+/// The body of [`input_row`]; `V4`: inlined into the AVX-512 build.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn input_row_body<const V4: bool>(
+    img: &[f32],
+    g: &Geom,
+    c: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    dst: SyncPtr,
+    xi_stride: usize,
+    off: usize,
+) {
     let src = &img[c * g.h * g.w..][..g.h * g.w];
     // The five padded rows over the tiles' columns, zero-extended to whole
     // lane groups and split by column phase: ph[r][k][j] = padded pixel
@@ -425,24 +487,53 @@ unsafe fn input_row(
             ph[at..at + L].try_into().expect("16 lanes")
         };
         // e[y][r] = sum_s BT[y][s] d[r][s]; V[x][y] = sum_r BT[x][r] e[y][r].
-        // Plain loops into one array: `array::from_fn` here was not inlined,
-        // and its by-value arrays cost memcpy calls (a fifth of the layer).
+        // The products by B^T are written out (`bt5`): looping over the
+        // matrix's entries kept them as loaded coefficients, each step a
+        // broadcast, a multiply and a store.
         let mut e = [[[0f32; L]; T]; T];
-        for (y, ey) in e.iter_mut().enumerate() {
-            for (r, eyr) in ey.iter_mut().enumerate() {
-                lin(eyr, &BT[y], |s| d(r, s));
+        for r in 0..T {
+            let t = bt5([d(r, 0), d(r, 1), d(r, 2), d(r, 3), d(r, 4)]);
+            for (ey, ty) in e.iter_mut().zip(t) {
+                ey[r] = ty;
             }
         }
-        for (x, bt) in BT.iter().enumerate() {
-            for (y, ey) in e.iter().enumerate() {
-                let mut v = [0f32; L];
-                lin(&mut v, bt, |r| &ey[r]);
+        for (y, ey) in e.iter().enumerate() {
+            let v = bt5([&ey[0], &ey[1], &ey[2], &ey[3], &ey[4]]);
+            for (x, vx) in v.iter().enumerate() {
                 // SAFETY: the caller hands this row to this call only.
                 let out = dst.ptr().add((x * T + y) * xi_stride + off + j0);
-                copy_lanes(&v, out, lanes);
+                copy_lanes::<V4>(vx, out, lanes);
             }
         }
     }
+}
+
+/// `B^T d` over 16 lanes: rows of [`BT`], written out.
+#[inline(always)]
+fn bt5(d: [&[f32; L]; T]) -> [[f32; L]; T] {
+    let mut o = [[0f32; L]; T];
+    for l in 0..L {
+        let (d0, d1, d2, d3, d4) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l]);
+        o[0][l] = 2.0 * (d0 - d2) - d1 + d3;
+        o[1][l] = d3 - d2 - 2.0 * d1;
+        o[2][l] = 2.0 * d1 - 3.0 * d2 + d3;
+        o[3][l] = d3 - d1;
+        o[4][l] = 2.0 * (d1 - d3) - d2 + d4;
+    }
+    o
+}
+
+/// `A^T m` over 16 lanes: rows of [`AT`], written out.
+#[inline(always)]
+fn at5(m: [&[f32; L]; T]) -> [[f32; L]; 3] {
+    let mut o = [[0f32; L]; 3];
+    for l in 0..L {
+        let (m0, m1, m2, m3, m4) = (m[0][l], m[1][l], m[2][l], m[3][l], m[4][l]);
+        o[0][l] = m0 + m1 + m2 + m3;
+        o[1][l] = m1 - m2 + 2.0 * m3;
+        o[2][l] = m1 + m2 + 4.0 * m3 + m4;
+    }
+    o
 }
 
 /// The first `lanes` of `v` to `out`: a fixed-size store for whole groups
@@ -451,27 +542,20 @@ unsafe fn input_row(
 /// # Safety
 /// `out` must be valid for `lanes` floats.
 #[inline(always)]
-unsafe fn copy_lanes(v: &[f32; L], out: *mut f32, lanes: usize) {
+unsafe fn copy_lanes<const V4: bool>(v: &[f32; L], out: *mut f32, lanes: usize) {
     if lanes == L {
         std::ptr::write_unaligned(out as *mut [f32; L], *v);
-    } else {
-        std::ptr::copy_nonoverlapping(v.as_ptr(), out, lanes);
+        return;
     }
-}
-
-/// `acc = sum_k coef[k] * v(k)` over 16 lanes, skipping zero coefficients.
-/// Written in place: by-value 16-float arrays became memcpy calls.
-#[inline(always)]
-fn lin<'a>(acc: &mut [f32; L], coef: &[f32], v: impl Fn(usize) -> &'a [f32; L]) {
-    *acc = [0f32; L];
-    for (k, &a) in coef.iter().enumerate() {
-        if a != 0.0 {
-            let src = v(k);
-            for l in 0..L {
-                acc[l] += a * src[l];
-            }
-        }
+    #[cfg(target_arch = "x86_64")]
+    if V4 {
+        // A masked store: a variable-length copy is a memmove call.
+        use std::arch::x86_64::*;
+        let mask = ((1u32 << lanes) - 1) as u16;
+        _mm512_mask_storeu_ps(out, mask, _mm512_loadu_ps(v.as_ptr()));
+        return;
     }
+    std::ptr::copy_nonoverlapping(v.as_ptr(), out, lanes);
 }
 
 /// `Y = A^T M A` for tiles `js` of tile row `i` of output channel `o` (`at(xi)`
@@ -479,10 +563,50 @@ fn lin<'a>(acc: &mut [f32; L], coef: &[f32], v: impl Fn(usize) -> &'a [f32; L]) 
 /// of output rows `3i..3i+3` of `[m, gh, gw]` at `out`.
 ///
 /// # Safety
-/// Those output rows must be valid and written by nobody else meanwhile.
+/// Those output rows must be valid and written by nobody else meanwhile;
+/// `at(xi)` must be readable for `js.len()` rounded up to 16 floats (the
+/// lanes past `js.len()` are read whole and dropped: no partial copies).
 #[allow(clippy::too_many_arguments)]
-unsafe fn output_rows<'a>(
-    at: impl Fn(usize) -> &'a [f32],
+unsafe fn output_rows(
+    at: impl Fn(usize) -> *const f32,
+    g: &Geom,
+    o: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    out: SyncPtr,
+    bias: f32,
+    act: Act,
+    res: Option<&[f32]>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        return output_rows_v4(at, g, o, i, js, out, bias, act, res);
+    }
+    output_rows_body(at, g, o, i, js, out, bias, act, res)
+}
+
+/// [`output_rows`] compiled for AVX-512 (see [`input_row_v4`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn output_rows_v4(
+    at: impl Fn(usize) -> *const f32,
+    g: &Geom,
+    o: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    out: SyncPtr,
+    bias: f32,
+    act: Act,
+    res: Option<&[f32]>,
+) {
+    output_rows_body(at, g, o, i, js, out, bias, act, res)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn output_rows_body(
+    at: impl Fn(usize) -> *const f32,
     g: &Geom,
     o: usize,
     i: usize,
@@ -497,33 +621,24 @@ unsafe fn output_rows<'a>(
     let mut rows = vec![0f32; 3 * 3 * tx];
     for j0 in (0..tx).step_by(L) {
         let lanes = L.min(tx - j0);
-        // Whole groups are read in place; the last, partial one through a
-        // zero-padded copy.
-        let mut part = [[0f32; L]; XI];
-        if lanes < L {
-            for (xi, dst) in part.iter_mut().enumerate() {
-                dst[..lanes].copy_from_slice(&at(xi)[j0..j0 + lanes]);
-            }
-        }
-        let mv = |xi: usize| -> &[f32; L] {
-            if lanes == L {
-                at(xi)[j0..j0 + L].try_into().expect("16 lanes")
-            } else {
-                &part[xi]
-            }
-        };
+        // SAFETY: the caller makes whole groups of 16 readable.
+        let mv = |xi: usize| -> &[f32; L] { &*(at(xi).add(j0) as *const [f32; L]) };
         // f[u][y] = sum_x AT[u][x] M[x][y]; Y[u][v] = sum_y AT[v][y] f[u][y].
         let mut f = [[[0f32; L]; T]; 3];
-        for (fu, a) in f.iter_mut().zip(&AT) {
-            for (y, fuy) in fu.iter_mut().enumerate() {
-                lin(fuy, a, |x| mv(x * T + y));
+        for y in 0..T {
+            let t = at5([
+                mv(y),
+                mv(T + y),
+                mv(2 * T + y),
+                mv(3 * T + y),
+                mv(4 * T + y),
+            ]);
+            for (fu, tu) in f.iter_mut().zip(t) {
+                fu[y] = tu;
             }
         }
         for (u, fu) in f.iter().enumerate() {
-            let mut y = [[0f32; L]; 3];
-            for (yv, a) in y.iter_mut().zip(&AT) {
-                lin(yv, a, |k| &fu[k]);
-            }
+            let y = at5([&fu[0], &fu[1], &fu[2], &fu[3], &fu[4]]);
             let row = &mut rows[u * 3 * tx..][..3 * tx];
             if lanes == L {
                 let dst: &mut [f32; 3 * L] = (&mut row[3 * j0..3 * j0 + 3 * L])
@@ -640,6 +755,25 @@ mod tests {
                 (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
             })
             .collect()
+    }
+
+    #[test]
+    fn written_out_transforms_equal_the_matrices() {
+        // Column k of each product is the product with unit vector k.
+        let unit = |k: usize| -> [[f32; L]; T] {
+            std::array::from_fn(|i| [if i == k { 1.0 } else { 0.0 }; L])
+        };
+        for k in 0..T {
+            let e = unit(k);
+            let refs = [&e[0], &e[1], &e[2], &e[3], &e[4]];
+            let (b, a) = (bt5(refs), at5(refs));
+            for (row, got) in BT.iter().zip(&b) {
+                assert!(got.iter().all(|&v| v == row[k]), "B^T column {k}");
+            }
+            for (row, got) in AT.iter().zip(&a) {
+                assert!(got.iter().all(|&v| v == row[k]), "A^T column {k}");
+            }
+        }
     }
 
     #[test]
