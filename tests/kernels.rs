@@ -259,7 +259,7 @@ fn fused_conv_bn_act_residual_matches_unfused() {
     }
 }
 
-/// The Winograd path (stride-1 9x9 layers with enough channel pairs, 3x3
+/// The Winograd path (stride-1 9x9 layers of at least 64 channel pairs, 3x3
 /// layers of at least 128 x 128) against candle's stock ops, with BN,
 /// activation and a residual fused, on sizes that are not multiples of the 3x3
 /// tile; narrower 3x3 layers stay on the direct engine.
@@ -271,6 +271,9 @@ fn winograd_layers_match_stock_convs() {
         (1, 64, 32, 9, 4, 20, 17, true),
         (3, 33, 32, 9, 4, 10, 14, false),
         (2, 32, 40, 9, 0, 13, 12, false),
+        // Narrow 9x9 layers (GR-ConvNet3's conv1 and ch16 conv6 shapes).
+        (2, 4, 16, 9, 4, 17, 19, false),
+        (1, 16, 16, 9, 4, 15, 13, true),
         (1, 64, 64, 3, 1, 13, 11, true),
         // 3x3 on Winograd: several tile chunks per image (the second case has
         // 2 x 19 x 13 tiles), partial tile rows, and no padding.

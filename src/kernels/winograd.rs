@@ -68,11 +68,9 @@ pub(crate) struct Winograd {
 }
 
 impl Winograd {
-    /// Whether the transform pays: 9x9 kernels, stride 1, no dilation, with
-    /// enough channel pairs that the GEMMs dominate the transforms. Measured
-    /// (MCFG-Net, 2 threads, batch 1): dec3 (64 -> 32 at 224) 60 -> 33 ms; the
-    /// 3x3 layers lose (res 256 at 56: 14.3 -> 16.3 ms; 48 channels at 224:
-    /// 15 -> 21 ms), the transforms' memory traffic outweighing the GEMM saved.
+    /// Whether the transform pays: stride 1, no dilation, and the kernel
+    /// sides and channel counts below, where the products it saves outweigh
+    /// the transforms' work and memory traffic.
     /// The code serves any side 3q (q <= 3); the tests run q = 1, 2 directly.
     /// `GRASPD_WINOGRAD=off` turns it off (direct engine only), for comparisons.
     pub fn eligible(
@@ -84,12 +82,16 @@ impl Winograd {
     ) -> bool {
         static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         let off = *OFF.get_or_init(|| std::env::var("GRASPD_WINOGRAD").is_ok_and(|v| v == "off"));
-        // Measured with `kernel_bench layers` (2 threads, batch 1): 9x9 wins from
-        // 32 x 32 channels; 3x3 wins at 256 x 256 (14.5 -> 10.0 ms) and 128 x 128
-        // (4.2 -> 3.8 ms) but loses at 64 x 64 and 48 x 48, where the
-        // transforms cost more than the products they save.
+        // Measured with `kernel_bench layers` (2 threads, batch 1, min of 3
+        // alternating rounds), since the transforms run as AVX-512: every 9x9
+        // layer of the networks wins, down to 4 -> 16 channels (GR-ConvNet3's
+        // conv1 1.93 -> 1.55 ms; 4 -> 32 5.99 -> 4.30; 16 -> 16 transposed
+        // 7.02 -> 4.89; MCFG-Net's enc1 4 -> 64 7.76 -> 6.65). 3x3 wins at
+        // 128 x 128 and more but not at 64 x 64 (GR-ConvNet3 ch16's residual
+        // convs at 56: 0.97 -> 1.04 ms), where there are too few products per
+        // transformed tile.
         let wins = match k {
-            (9, 9) => cin * cout >= 1024,
+            (9, 9) => cin * cout >= 64,
             (3, 3) => cin * cout >= 128 * 128,
             _ => false,
         };
