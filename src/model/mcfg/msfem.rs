@@ -138,9 +138,12 @@ impl ModuleT for Msfem {
                 )
             })
             .collect::<Result<Vec<_>>>()?;
-        let y = self
-            .fuse
-            .forward(&cat_channels(&outs.iter().collect::<Vec<_>>())?)?;
-        x + y
+        let joined = cat_channels(&outs.iter().collect::<Vec<_>>())?;
+        if train {
+            return x + self.fuse.forward(&joined)?;
+        }
+        // The residual add in the conv's output pass: candle's add is one
+        // more pass over the bottleneck, on one thread.
+        self.fuse.forward_fused(&joined, None, Act::None, Some(x))
     }
 }
