@@ -211,6 +211,31 @@ mod tests {
     use super::*;
 
     #[test]
+    fn layer_records_count_every_frame_of_a_batch() {
+        // The per-layer GFLOP/s of a batch divide a record's FLOPs by the
+        // batch's time, so every layer kind must count all frames.
+        use crate::model::summary::with_recorder;
+        use crate::model::{weights, Arch};
+        let dev = Device::Cpu;
+        for arch in [Arch::GrConvNet3, Arch::Ggcnn2] {
+            let mut spec = ModelSpec::preset(arch);
+            spec.input_size = 64;
+            let net = weights::build_random(&spec, &dev).unwrap().1;
+            let flops = |n: usize| -> Vec<u64> {
+                let x = random_input(&spec, n, &dev).unwrap();
+                let (out, recs) = with_recorder(|| net.forward_t(&x, false));
+                out.unwrap();
+                recs.iter().map(|r| r.flops).collect()
+            };
+            let (one, three) = (flops(1), flops(3));
+            assert_eq!(one.len(), three.len());
+            for (a, b) in one.iter().zip(&three) {
+                assert_eq!(3 * a, *b, "{arch:?}");
+            }
+        }
+    }
+
+    #[test]
     fn summary_of_odd_and_even_samples() {
         assert_eq!(summarize(&[3.0, 1.0, 2.0]), (2.0, 1.0, 3.0));
         assert_eq!(summarize(&[4.0, 1.0, 2.0, 3.0]), (2.5, 1.0, 4.0));

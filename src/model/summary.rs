@@ -19,7 +19,8 @@ pub struct LayerRecord {
     pub output_shape: Vec<usize>,
     /// Trainable parameters (BatchNorm running statistics excluded, as PyTorch's `parameters()`).
     pub params: usize,
-    /// Floating-point operations for this call (a multiply-add counts 2).
+    /// Floating-point operations for this call, all frames of the batch (a
+    /// multiply-add counts 2).
     pub flops: u64,
 }
 

@@ -159,9 +159,16 @@ impl Conv2d {
         }
         let s = &self.spec;
         let params = self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
-        let (_, _, oh, ow) = y.dims4()?;
-        let macs =
-            share * s.out_channels * oh * ow * (s.in_channels / s.groups) * s.kernel.0 * s.kernel.1;
+        // The whole call, every frame (as the other layers' records).
+        let (n, _, oh, ow) = y.dims4()?;
+        let macs = n
+            * share
+            * s.out_channels
+            * oh
+            * ow
+            * (s.in_channels / s.groups)
+            * s.kernel.0
+            * s.kernel.1;
         summary::record(LayerRecord::new(
             &self.name,
             "Conv2d",

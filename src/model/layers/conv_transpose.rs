@@ -136,9 +136,11 @@ impl ConvTranspose2d {
         if summary::recording() {
             let params =
                 self.weight.elem_count() + self.bias.as_ref().map_or(0, |b| b.elem_count());
-            let (_, _, ih, iw) = x.dims4()?;
-            // Every input pixel scatters a k x k x out patch.
-            let macs = ih * iw * self.in_channels * self.out_channels * self.kernel * self.kernel;
+            let (n, _, ih, iw) = x.dims4()?;
+            // Every input pixel scatters a k x k x out patch (of every frame:
+            // a record counts the whole call, as the other layers' do).
+            let macs =
+                n * ih * iw * self.in_channels * self.out_channels * self.kernel * self.kernel;
             summary::record(LayerRecord::new(
                 &self.name,
                 "ConvTranspose2d",
