@@ -260,9 +260,10 @@ fn fused_conv_bn_act_residual_matches_unfused() {
 }
 
 /// The Winograd path (stride-1 9x9 layers of at least 64 channel pairs, 3x3
-/// layers of at least 128 x 128) against candle's stock ops, with BN,
-/// activation and a residual fused, on sizes that are not multiples of the 3x3
-/// tile; narrower 3x3 layers stay on the direct engine.
+/// layers of at least 128 x 128 where the AVX-512 tile kernel runs and of
+/// 64 x 64 elsewhere) against candle's stock ops, with BN, activation and a
+/// residual fused, on sizes that are not multiples of the 3x3 tile; narrower
+/// 3x3 layers stay on the direct engine.
 #[test]
 fn winograd_layers_match_stock_convs() {
     use candle_core::ModuleT;
@@ -275,6 +276,7 @@ fn winograd_layers_match_stock_convs() {
         (2, 4, 16, 9, 4, 17, 19, false),
         (1, 16, 16, 9, 4, 15, 13, true),
         (1, 64, 64, 3, 1, 13, 11, true),
+        (1, 64, 48, 3, 1, 12, 10, false),
         // 3x3 on Winograd: several tile chunks per image (the second case has
         // 2 x 19 x 13 tiles), partial tile rows, and no padding.
         (2, 128, 136, 3, 1, 56, 37, false),
@@ -308,7 +310,11 @@ fn winograd_layers_match_stock_convs() {
                 kernels::stock_conv2d(&x, &wt, Some(&b), &p, 1).unwrap(),
             )
         };
-        let wide = k == 9 || cin * cout >= 128 * 128;
+        let avx512_tiles = cfg!(target_arch = "x86_64")
+            && std::env::var("GRASPD_KERNELS").map_or(true, |v| v != "gemm")
+            && avx512f();
+        let min_3x3 = if avx512_tiles { 128 * 128 } else { 64 * 64 };
+        let wide = k == 9 || cin * cout >= min_3x3;
         let wino = wide && std::env::var("GRASPD_WINOGRAD").map_or(true, |v| v != "off");
         assert_eq!(
             format!("{prep:?}").contains("winograd"),
@@ -322,6 +328,13 @@ fn winograd_layers_match_stock_convs() {
         let d = rel_diff(&ours, &theirs);
         assert!(d < 1e-5, "case {i} (k {k}, transposed {transposed}): {d}");
     }
+}
+
+fn avx512f() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// candle-nn's train-mode BatchNorm (the reference) with the given affine parameters.

@@ -227,9 +227,9 @@ pub(crate) struct Packed {
     pub kc: usize,
     pub kh: usize,
     pub kw: usize,
-    /// GEMM layout (machines without AVX-512).
+    /// GEMM layout (machines without a tile kernel, and channels past its limit).
     pub data: Vec<f32>,
-    /// Tile-kernel layout (see [`super::micro::pack`]), where AVX-512 is there.
+    /// Tile-kernel layout (see [`super::micro::pack`]), where a tile kernel runs.
     pub micro: Option<Vec<f32>>,
     /// The taps with any non-zero weight where some are all-zero (both
     /// layouts skip the others); None where every tap is live.
@@ -246,12 +246,14 @@ impl Packed {
         get: impl Fn(usize, usize, usize, usize) -> f32,
     ) -> Packed {
         // The tile kernel reads each channel's rows in place: with many
-        // channels and few taps per row the GEMM's packed panels win.
+        // channels and few taps per row the GEMM's packed panels win. Both
+        // kernels measured it: past 64 channels AVX2 lost too (MCFG-Net's
+        // dec1 47-50 ms at 64 against 53-54 at 128, fuse3 15-18 against 22).
         Self::with_tile_limit(m, kc, kh, kw, 64, get)
     }
 
     /// [`Packed::new`] that takes the tile kernel up to `max_kc` channels
-    /// (where AVX-512 is there): for operands that are small and cache-resident
+    /// (where a tile kernel runs): for operands that are small and cache-resident
     /// anyway, where the GEMM's per-call packing would cost more than it saves.
     pub fn with_tile_limit(
         m: usize,
@@ -400,7 +402,7 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
                     plane,
                     wp,
                 };
-                // SAFETY: `micro` is only packed where AVX-512F was detected;
+                // SAFETY: `micro` is only packed where a tile kernel runs;
                 // the band's reads stay inside the padded buffer (see `padded`),
                 // and z has m rows of stride zld with cols floats each.
                 unsafe { micro::all_rows(&walk, mw, m, img[row0 * wp..].as_ptr(), cols, z, zld) }

@@ -35,7 +35,7 @@ pub(crate) fn gather(dst: &mut [MaybeUninit<f32>], row: &[f32], start: isize, s:
 fn interior(dst: &mut [MaybeUninit<f32>], src: &[f32], s: usize) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if (s == 2 || s == 3) && super::micro::available() {
+    if (s == 2 || s == 3) && super::micro::avx512() {
         // SAFETY: AVX-512F was detected; the function reads and writes only
         // inside the two slices.
         done = unsafe { interior_avx512(dst, src, s) };

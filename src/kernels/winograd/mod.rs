@@ -73,10 +73,13 @@ impl Winograd {
         // 7.02 -> 4.89; MCFG-Net's enc1 4 -> 64 7.76 -> 6.65). 3x3 wins at
         // 128 x 128 and more but not at 64 x 64 (GR-ConvNet3 ch16's residual
         // convs at 56: 0.97 -> 1.04 ms), where there are too few products per
-        // transformed tile.
+        // transformed tile. Without the AVX-512 tile kernel the direct conv
+        // is slower and 64 x 64 wins too (an AVX2 AMD EPYC, `gr16 res`:
+        // 3.8-4.3 -> 2.4-2.8 ms at batch 1, 3.4-3.8 -> 2.6-2.7 at batch 8).
         let wins = match k {
             (9, 9) => cin * cout >= 64,
-            (3, 3) => cin * cout >= 128 * 128,
+            (3, 3) if micro::avx512() => cin * cout >= 128 * 128,
+            (3, 3) => cin * cout >= 64 * 64,
             _ => false,
         };
         !off && stride == 1 && dilation == 1 && wins
@@ -343,7 +346,7 @@ fn point_product(w: &Packed, v: &[f32], cols: usize, mm: &mut [f32]) {
             plane: cols,
             wp: cols,
         };
-        // SAFETY: `micro` is only packed where AVX-512F was detected; the tile
+        // SAFETY: `micro` is only packed where a tile kernel runs; the tile
         // kernel reads kc rows of `cols` (masked at the end) and writes m rows of mm.
         unsafe { micro::all_rows(&walk, mw, m, v.as_ptr(), cols, mm.as_mut_ptr(), cols) }
         return;

@@ -54,8 +54,10 @@ pub(super) unsafe fn input_row(
     off: usize,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if avx512() {
-        return input_row_v4(img, g, c, i, js, dst, xi_stride, off);
+    match isa() {
+        Isa::Avx512 => return input_row_v4(img, g, c, i, js, dst, xi_stride, off),
+        Isa::Avx2 => return input_row_v3(img, g, c, i, js, dst, xi_stride, off),
+        Isa::Baseline => {}
     }
     input_row_body::<false>(img, g, c, i, js, dst, xi_stride, off)
 }
@@ -79,16 +81,50 @@ unsafe fn input_row_v4(
     input_row_body::<true>(img, g, c, i, js, dst, xi_stride, off)
 }
 
-/// Whether the AVX-512 builds of the transforms may run (not under
-/// `GRASPD_KERNELS=gemm`, so that setting also tests the baseline build).
+/// [`input_row`] compiled for AVX2 and FMA: 8-lane steps where the
+/// baseline build spends two SSE ones (AMD Zen and older Intel machines).
 #[cfg(target_arch = "x86_64")]
-fn avx512() -> bool {
-    static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *OK.get_or_init(|| {
-        micro::available()
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn input_row_v3(
+    img: &[f32],
+    g: &Geom,
+    c: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    dst: SyncPtr,
+    xi_stride: usize,
+    off: usize,
+) {
+    input_row_body::<false>(img, g, c, i, js, dst, xi_stride, off)
+}
+
+/// Which build of the transforms runs.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, PartialEq)]
+enum Isa {
+    Avx512,
+    Avx2,
+    Baseline,
+}
+
+/// The widest build the CPU runs. `GRASPD_KERNELS=gemm` keeps the baseline
+/// build, so that setting also tests it.
+#[cfg(target_arch = "x86_64")]
+fn isa() -> Isa {
+    static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+    *ISA.get_or_init(|| {
+        let avx2 = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
+        if !micro::enabled() || !avx2 {
+            Isa::Baseline
+        } else if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma")
+        {
+            Isa::Avx512
+        } else {
+            Isa::Avx2
+        }
     })
 }
 
@@ -225,9 +261,29 @@ pub(super) unsafe fn output_rows(
     res: Option<&[f32]>,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if avx512() {
-        return output_rows_v4(at, g, o, i, js, out, bias, act, res);
+    match isa() {
+        Isa::Avx512 => return output_rows_v4(at, g, o, i, js, out, bias, act, res),
+        Isa::Avx2 => return output_rows_v3(at, g, o, i, js, out, bias, act, res),
+        Isa::Baseline => {}
     }
+    output_rows_body(at, g, o, i, js, out, bias, act, res)
+}
+
+/// [`output_rows`] compiled for AVX2 and FMA (see [`input_row_v3`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn output_rows_v3(
+    at: impl Fn(usize) -> *const f32,
+    g: &Geom,
+    o: usize,
+    i: usize,
+    js: std::ops::Range<usize>,
+    out: SyncPtr,
+    bias: f32,
+    act: Act,
+    res: Option<&[f32]>,
+) {
     output_rows_body(at, g, o, i, js, out, bias, act, res)
 }
 
@@ -320,8 +376,8 @@ unsafe fn output_rows_body(
 /// AVX-512 does it with six two-source permutes.
 fn interleave3(y: &[[f32; L]; 3], dst: &mut [f32; 3 * L]) {
     #[cfg(target_arch = "x86_64")]
-    if micro::available() {
-        // SAFETY: AVX-512F was detected (`micro::available`).
+    if micro::avx512() {
+        // SAFETY: AVX-512F was detected (`micro::avx512`).
         unsafe { interleave3_avx512(y, dst) };
         return;
     }
