@@ -274,7 +274,12 @@ impl Packed {
             .collect();
         let n_live: usize = live.iter().map(|(_, bs)| bs.len()).sum();
         let taps = (n_live < kh * kw).then_some(live);
-        if micro::available() && kc <= max_kc {
+        // On AVX2 the GEMM path also keeps kernels with all-zero taps (CFAM's
+        // three dilated convs as one 7x7): their tile walk visits seven
+        // kernel rows of every channel per 16 columns, and lost (MCFG-Net's
+        // summed conv 99 ms on GEMM against 108 on the tile kernel).
+        let sparse_on_avx2 = taps.is_some() && micro::kernel() == Some(micro::Kernel::Avx2);
+        if micro::available() && kc <= max_kc && !sparse_on_avx2 {
             return Packed {
                 m,
                 kc,
