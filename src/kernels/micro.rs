@@ -4,9 +4,11 @@
 //!
 //! - AVX-512: 8 rows x 48 columns in 24 registers. Per (tap, channel) step:
 //!   3 input loads, 8 weight broadcasts, 24 FMAs.
-//! - AVX2 + FMA (AMD Zen, older Intel): 4 rows x 24 columns in 12 of the 16
-//!   registers, each 8-row weight block walked as two halves. Per step: 3
-//!   input loads, 4 broadcasts, 12 FMAs.
+//! - AVX2 + FMA (AMD Zen, older Intel): 4 rows x 16 columns in 8 of the 16
+//!   registers, each 8-row weight block walked as two halves. Per step: 2
+//!   input loads, 4 broadcasts, 8 FMAs. (4 x 24 needs all 16 registers;
+//!   the compiler then shuffled and spilled them in the loop, and it lost
+//!   to the GEMM path.)
 //!
 //! Selected at run time; other machines, and `GRASPD_KERNELS=gemm`, use the
 //! GEMM path.
@@ -17,7 +19,7 @@ use std::arch::x86_64::*;
 /// Output rows per weight block (weights are packed in blocks of this many rows).
 pub(crate) const MR: usize = 8;
 /// Output columns per AVX-512 tile: three 16-lane vectors. Callers that
-/// chunk columns use it as the unit (a multiple of the AVX2 tile's 24).
+/// chunk columns use it as the unit (a multiple of the AVX2 tile's 16).
 pub(crate) const NR: usize = 48;
 /// Rows and columns of the AVX2 tile.
 const MR2: usize = 4;
@@ -331,7 +333,7 @@ unsafe fn load2<const FULL: bool>(p: *const f32, mask: __m256i) -> __m256 {
     }
 }
 
-/// The AVX2 tile: `M <= 4` rows x 24 columns.
+/// The AVX2 tile: `M <= 4` rows x 16 columns.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline]
