@@ -6,8 +6,8 @@
 use candle_core::{Device, Result, Storage, Tensor};
 use rayon::prelude::*;
 
+use super::buffers::{SyncPtr, Unfilled};
 use super::eltwise::contiguous_slice;
-use super::engine::{SyncPtr, Unfilled};
 
 /// Floats per copy task: big enough to amortise the task, small enough to
 /// spread one skip connection over every thread.

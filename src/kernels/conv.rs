@@ -11,8 +11,9 @@
 
 use std::mem::MaybeUninit;
 
+use super::buffers::SyncPtr;
 use super::eltwise::{finish_inplace, finish_row, Act};
-use super::engine::{self, Epilogue, Geom, Packed, SyncPtr};
+use super::engine::{self, Epilogue, Geom, Packed};
 
 /// Conv hyper-parameters per axis (rows, cols), PyTorch semantics.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

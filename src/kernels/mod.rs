@@ -14,6 +14,7 @@
 //! All parallel work runs on the rayon global pool.
 
 mod batch_norm;
+mod buffers;
 mod cat;
 pub mod conv;
 mod depthwise;
@@ -31,10 +32,11 @@ use std::sync::{Arc, OnceLock};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor, D};
 
 pub use batch_norm::{batch_norm_train, BatchStats};
+use buffers::Unfilled;
 pub use cat::cat_channels;
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
-use engine::{Packed, Unfilled};
+use engine::Packed;
 pub(crate) use resize::resize_bilinear;
 
 /// Threads the kernels use: the rayon global pool's size.

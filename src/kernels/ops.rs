@@ -4,12 +4,13 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::buffers::Unfilled;
 use super::conv::{
     conv_forward, conv_geom, conv_grad_weight, conv_pack, convt_forward, convt_geom, convt_pack,
     ConvParams, ConvTParams,
 };
 use super::eltwise::{contiguous_slice as slice, Act};
-use super::engine::{Packed, Unfilled};
+use super::engine::Packed;
 
 fn dims4(l: &Layout) -> Result<(usize, usize, usize, usize)> {
     l.shape().dims4()

@@ -8,8 +8,8 @@
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::buffers::Unfilled;
 use super::eltwise::contiguous_slice;
-use super::engine::Unfilled;
 
 /// One output position of 1-D linear interpolation: it blends inputs `i0`
 /// and `i1` as `(1 - frac) * x[i0] + frac * x[i1]`.

@@ -25,8 +25,9 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
+use super::buffers::{with_scratch, SyncPtr, Unfilled};
 use super::eltwise::Act;
-use super::engine::{self, with_scratch, Epilogue, Geom, Packed, SyncPtr, Unfilled};
+use super::engine::{self, Epilogue, Geom, Packed};
 use super::micro;
 
 mod transform;

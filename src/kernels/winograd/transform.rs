@@ -7,8 +7,9 @@
 use std::mem::MaybeUninit;
 
 use super::T;
+use crate::kernels::buffers::SyncPtr;
 use crate::kernels::eltwise::{finish_row, Act};
-use crate::kernels::engine::{Geom, SyncPtr};
+use crate::kernels::engine::Geom;
 use crate::kernels::{micro, strided};
 
 /// B^T and A^T as matrices; [`bt5`] and [`at5`] are their products written

@@ -13,9 +13,6 @@
 //! Selected at run time; other machines, and `GRASPD_KERNELS=gemm`, use the
 //! GEMM path.
 
-#[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
-
 /// Output rows per weight block (weights are packed in blocks of this many rows).
 pub(crate) const MR: usize = 8;
 /// Output columns per AVX-512 tile: three 16-lane vectors. Callers that
@@ -185,39 +182,18 @@ macro_rules! walk_taps {
     }};
 }
 
-/// `z[r][j] = sum w * x` for `m` rows (at most MR) and `cols` columns of one band.
-///
-/// # Safety
-/// AVX-512F must be available; `x` must be readable for every column below
-/// `cols` shifted by every tap and channel; `w` is one packed row block;
-/// `z` has `m` rows of stride `zld` and at least `cols` columns.
+// The tiles, one module per instruction set (`walk_taps!` above is in
+// scope in both).
 #[cfg(target_arch = "x86_64")]
-unsafe fn band(
-    walk: &Walk<'_>,
-    w: *const f32,
-    m: usize,
-    x: *const f32,
-    cols: usize,
-    z: *mut f32,
-    zld: usize,
-) {
-    match m {
-        8 => band_m::<8>(walk, w, x, cols, z, zld),
-        7 => band_m::<7>(walk, w, x, cols, z, zld),
-        6 => band_m::<6>(walk, w, x, cols, z, zld),
-        5 => band_m::<5>(walk, w, x, cols, z, zld),
-        4 => band_m::<4>(walk, w, x, cols, z, zld),
-        3 => band_m::<3>(walk, w, x, cols, z, zld),
-        2 => band_m::<2>(walk, w, x, cols, z, zld),
-        _ => band_m::<1>(walk, w, x, cols, z, zld),
-    }
-}
+mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
-/// [`band`] for all `m` rows: one call per packed row block of `w` (the
+/// [`avx512::band`] for all `m` rows: one call per packed row block of `w` (the
 /// tile-kernel packing of all `m` rows for `walk`), on this machine's kernel.
 ///
 /// # Safety
-/// [`available`] must hold; as [`band`], for every row block; `z` has `m`
+/// [`available`] must hold; as [`avx512::band`], for every row block; `z` has `m`
 /// rows of stride `zld`.
 #[cfg(target_arch = "x86_64")]
 pub(crate) unsafe fn all_rows(
@@ -253,12 +229,12 @@ unsafe fn all_rows_on(
     for (bi, m0) in (0..m).step_by(MR).enumerate() {
         let (wb, rows, zb) = (w[bi * blk..].as_ptr(), (m - m0).min(MR), z.add(m0 * zld));
         match kernel {
-            Kernel::Avx512 => band(walk, wb, rows, x, cols, zb, zld),
+            Kernel::Avx512 => avx512::band(walk, wb, rows, x, cols, zb, zld),
             // The block's two 4-row halves; each reads its rows of every
             // packed 8-row weight group.
             Kernel::Avx2 => {
                 for h in (0..rows).step_by(MR2) {
-                    band2(
+                    avx2::band2(
                         walk,
                         wb.add(h),
                         (rows - h).min(MR2),
@@ -268,194 +244,6 @@ unsafe fn all_rows_on(
                         zld,
                     );
                 }
-            }
-        }
-    }
-}
-
-/// [`band`] on AVX2 for `m <= 4` rows; `w` points at the first of them
-/// inside a packed 8-row block.
-///
-/// # Safety
-/// AVX2 and FMA must be available; otherwise as [`band`].
-#[cfg(target_arch = "x86_64")]
-unsafe fn band2(
-    walk: &Walk<'_>,
-    w: *const f32,
-    m: usize,
-    x: *const f32,
-    cols: usize,
-    z: *mut f32,
-    zld: usize,
-) {
-    match m {
-        4 => band2_m::<4>(walk, w, x, cols, z, zld),
-        3 => band2_m::<3>(walk, w, x, cols, z, zld),
-        2 => band2_m::<2>(walk, w, x, cols, z, zld),
-        _ => band2_m::<1>(walk, w, x, cols, z, zld),
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn band2_m<const M: usize>(
-    walk: &Walk<'_>,
-    w: *const f32,
-    x: *const f32,
-    cols: usize,
-    z: *mut f32,
-    zld: usize,
-) {
-    let all = _mm256_set1_epi32(-1);
-    let mut j = 0;
-    while j + NR2 <= cols {
-        tile2::<M, true>(walk, w, x.add(j), z.add(j), zld, [all; 2]);
-        j += NR2;
-    }
-    if j < cols {
-        let left = (cols - j) as i32;
-        // Lane k of vector v is live where 8v + k < left.
-        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-        let mask = |v: i32| _mm256_cmpgt_epi32(_mm256_set1_epi32(left - 8 * v), lanes);
-        tile2::<M, false>(walk, w, x.add(j), z.add(j), zld, [mask(0), mask(1)]);
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-unsafe fn load2<const FULL: bool>(p: *const f32, mask: __m256i) -> __m256 {
-    if FULL {
-        _mm256_loadu_ps(p)
-    } else {
-        // Masked lanes are not read (no fault past the band's end).
-        _mm256_maskload_ps(p, mask)
-    }
-}
-
-/// The AVX2 tile: `M <= 4` rows x 16 columns.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-unsafe fn tile2<const M: usize, const FULL: bool>(
-    walk: &Walk<'_>,
-    w: *const f32,
-    x: *const f32,
-    z: *mut f32,
-    zld: usize,
-    masks: [__m256i; 2],
-) {
-    let mut acc = [[_mm256_setzero_ps(); 2]; M];
-    let mut wp = w;
-    macro_rules! step {
-        ($src:expr) => {{
-            let src = $src;
-            let v0 = load2::<FULL>(src, masks[0]);
-            let v1 = load2::<FULL>(src.add(8), masks[1]);
-            for (r, acc_r) in acc.iter_mut().enumerate() {
-                let s = _mm256_set1_ps(*wp.add(r));
-                acc_r[0] = _mm256_fmadd_ps(s, v0, acc_r[0]);
-                acc_r[1] = _mm256_fmadd_ps(s, v1, acc_r[1]);
-            }
-            // The next (tap, channel) group of the 8-row block.
-            wp = wp.add(MR);
-        }};
-    }
-    walk_taps!(walk, x, step);
-    for (r, acc_r) in acc.iter().enumerate() {
-        let dst = z.add(r * zld);
-        for (v, &val) in acc_r.iter().enumerate() {
-            if FULL {
-                _mm256_storeu_ps(dst.add(8 * v), val);
-            } else {
-                _mm256_maskstore_ps(dst.add(8 * v), masks[v], val);
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn band_m<const M: usize>(
-    walk: &Walk<'_>,
-    w: *const f32,
-    x: *const f32,
-    cols: usize,
-    z: *mut f32,
-    zld: usize,
-) {
-    let mut j = 0;
-    while j + NR <= cols {
-        tile::<M, true>(walk, w, x.add(j), z.add(j), zld, [0xffff; 3]);
-        j += NR;
-    }
-    if j < cols {
-        let left = cols - j;
-        let mask = |v: usize| -> u16 {
-            let n = left.saturating_sub(16 * v).min(16);
-            ((1u32 << n) - 1) as u16
-        };
-        tile::<M, false>(
-            walk,
-            w,
-            x.add(j),
-            z.add(j),
-            zld,
-            [mask(0), mask(1), mask(2)],
-        );
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn load<const FULL: bool>(p: *const f32, mask: u16) -> __m512 {
-    if FULL {
-        _mm512_loadu_ps(p)
-    } else {
-        // Masked lanes are not read, so the band's end needs no slack.
-        _mm512_maskz_loadu_ps(mask, p)
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn tile<const M: usize, const FULL: bool>(
-    walk: &Walk<'_>,
-    w: *const f32,
-    x: *const f32,
-    z: *mut f32,
-    zld: usize,
-    masks: [u16; 3],
-) {
-    let mut acc = [[_mm512_setzero_ps(); 3]; M];
-    let mut wp = w;
-    // One (tap, channel) step: 3 input loads, M weight broadcasts, 3M FMAs.
-    // A macro, not a closure: closures do not inherit `target_feature`.
-    macro_rules! step {
-        ($src:expr) => {{
-            let src = $src;
-            let v0 = load::<FULL>(src, masks[0]);
-            let v1 = load::<FULL>(src.add(16), masks[1]);
-            let v2 = load::<FULL>(src.add(32), masks[2]);
-            for (r, acc_r) in acc.iter_mut().enumerate() {
-                let s = _mm512_set1_ps(*wp.add(r));
-                acc_r[0] = _mm512_fmadd_ps(s, v0, acc_r[0]);
-                acc_r[1] = _mm512_fmadd_ps(s, v1, acc_r[1]);
-                acc_r[2] = _mm512_fmadd_ps(s, v2, acc_r[2]);
-            }
-            wp = wp.add(MR);
-        }};
-    }
-    walk_taps!(walk, x, step);
-    for (r, acc_r) in acc.iter().enumerate() {
-        let dst = z.add(r * zld);
-        for (v, &val) in acc_r.iter().enumerate() {
-            if FULL {
-                _mm512_storeu_ps(dst.add(16 * v), val);
-            } else {
-                _mm512_mask_storeu_ps(dst.add(16 * v), masks[v], val);
             }
         }
     }
