@@ -285,22 +285,52 @@ fn cli_train_end_to_end() {
             .join(",")
             .as_str()
     ));
-    // A fine-tuning run on part of the data: its card names the weights it
-    // started from (with their card's source) and how many frames it used.
+    // A fine-tuning run on part of the data, without the warm-up and at half
+    // the rate per epoch: its card names the weights it started from (with
+    // their card's source), how many frames it used and the schedule.
     let tuned = common::temp_dir("train", "cli-tuned");
     let start = out.join("epoch_002.safetensors");
-    let o = run(
-        &[
-            "--out",
-            tuned.to_str().unwrap(),
-            "--weights",
-            start.to_str().unwrap(),
-            "--limit",
-            "2",
-        ],
-        "1",
-    );
+    let tune_args = [
+        "--out",
+        tuned.to_str().unwrap(),
+        "--weights",
+        start.to_str().unwrap(),
+        "--limit",
+        "2",
+        "--warmup-epochs",
+        "0",
+        "--lr-decay",
+        "0.5",
+    ];
+    let o = run(&tune_args, "2");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(tuned.join("log.csv")).unwrap();
+    let lrs: Vec<&str> = log
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap())
+        .collect();
+    assert_eq!(lrs, ["1.000000e-3", "5.000000e-4"], "{log}");
+    let source = graspd::model::ModelCard::for_weights(
+        graspd::model::Arch::Ggcnn,
+        &tuned.join("last.safetensors"),
+    )
+    .unwrap()
+    .source;
+    assert!(
+        source.contains("lr 0.001 (warm-up 0 epochs from 0.2x, decay 0.5)"),
+        "{source}"
+    );
+    // Resuming it under another schedule would be another run: refused.
+    let o = run(&["--resume", tuned.to_str().unwrap()], "3");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("different run"), "{err}");
+    // A decay outside (0, 1] is refused before anything is trained.
+    let o = run(&["--out", tuned.to_str().unwrap(), "--lr-decay", "0"], "1");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("decay must be in (0, 1]"), "{err}");
     let card = graspd::model::ModelCard::for_weights(
         graspd::model::Arch::Ggcnn,
         &tuned.join("last.safetensors"),

@@ -37,6 +37,13 @@ pub struct TrainArgs {
     /// Base learning rate of Adam (warm-up from 0.2x over 5 epochs, then 0.95^(epoch-5)).
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// Epochs of the linear warm-up from 0.2x the base rate (0: start at the base
+    /// rate, e.g. when fine-tuning from --weights).
+    #[arg(long, default_value_t = 5)]
+    pub warmup_epochs: usize,
+    /// Factor per epoch after the warm-up (1: constant rate).
+    #[arg(long, default_value_t = 0.95)]
+    pub lr_decay: f64,
     /// Seed of initialisation, shuffling, augmentation, dropout and the image split.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -98,7 +105,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let mut cfg = TrainConfig::paper(spec, out);
     cfg.epochs = a.epochs.unwrap_or(if all_jacquard { 50 } else { 100 });
     cfg.batch_size = a.batch_size;
-    cfg.schedule = Schedule::paper(a.lr);
+    cfg.schedule = Schedule::with(a.lr, a.warmup_epochs, a.lr_decay)?;
     cfg.seed = a.seed;
     cfg.split = split;
     cfg.augment = !a.no_augment;

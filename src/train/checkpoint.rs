@@ -42,6 +42,9 @@ pub struct Provenance {
     pub steps: u64,
     pub batch_size: usize,
     pub base_lr: f64,
+    /// How the schedule differs from the paper's (absent when it does not).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub schedule: Option<String>,
     pub seed: u64,
     pub augment: bool,
     pub input_geometry: String,
@@ -67,11 +70,15 @@ pub fn save_weights(
     let mut card = ModelCard::from_spec(spec);
     card.training_data = prov.data.join("; ");
     card.source = format!(
-        "graspd train: {} epochs ({} steps), batch {}, lr {}, seed {}, split {}{}",
+        "graspd train: {} epochs ({} steps), batch {}, lr {}{}, seed {}, split {}{}",
         prov.epochs,
         prov.steps,
         prov.batch_size,
         prov.base_lr,
+        prov.schedule
+            .as_deref()
+            .map(|d| format!(" ({d})"))
+            .unwrap_or_default(),
         prov.seed,
         prov.split,
         prov.val_accuracy

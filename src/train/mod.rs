@@ -1,7 +1,8 @@
 //! `graspd train`: the paper's training recipe for every network of the crate.
 //!
 //! Adam (lr 1e-3, betas 0.9/0.999, eps 1e-8, no weight decay), a per-epoch
-//! LambdaLR (5 warm-up epochs from 0.2x, then 0.95^(e-5)), smooth-L1 (beta 1,
+//! LambdaLR (5 warm-up epochs from 0.2x, then 0.95^(e-5); both can be changed to
+//! fine-tune, see [`Schedule::with`]), smooth-L1 (beta 1,
 //! mean) summed over the pos/cos/sin/width maps, batch 16; Cornell-style frames
 //! are augmented (90° rotations, zoom 0.5..1), Jacquard-style frames resized.
 //! Everything random comes from one seeded [`crate::rng::Rng`] whose state, with the

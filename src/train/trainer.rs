@@ -114,11 +114,15 @@ pub fn train(
         })
         .collect();
     let fingerprint = format!(
-        "{} input {} batch {} base_lr {} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]",
+        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]",
         spec.id(),
         spec.input_size,
         cfg.batch_size,
         cfg.schedule.base_lr,
+        cfg.schedule
+            .difference()
+            .map(|d| format!(" schedule {d}"))
+            .unwrap_or_default(),
         cfg.seed,
         cfg.split,
         cfg.augment,
@@ -295,6 +299,7 @@ fn run_epochs(
             steps: state.step,
             batch_size: cfg.batch_size,
             base_lr: cfg.schedule.base_lr,
+            schedule: cfg.schedule.difference(),
             seed: cfg.seed,
             augment: cfg.augment,
             input_geometry:
