@@ -6,7 +6,8 @@
 #
 # Trains one run per fold (graspd train --split KIND:F/K) into OUT_DIR/<dataset>-<kind>-<F>,
 # then prints per-fold validation accuracy (last epoch and best epoch, from each
-# run's log.csv) and the mean over folds. A fold whose log already has EPOCHS rows
+# run's log.csv), the mean over folds, and per split the mean accuracy and
+# training loss by epoch and the seconds per epoch. A fold whose log already has EPOCHS rows
 # is not trained again, so the script can be re-run after an interruption (a
 # fold cut short resumes from its last checkpoint). FOLDS="2 4" trains only those
 # folds, so two processes can share the folds of one table; the table lists
@@ -51,4 +52,20 @@ for s in $SPLITS; do
   done
   cat "$out/$ds-$kind"-*/log.csv 2>/dev/null | awk -F, -v s="$ds $kind" -v e="$EPOCHS" \
     '$1 == e { sum += $9; n++ } END { if (n) printf "| %s | mean of %d | %.4f | |\n", s, n, sum / n }'
+done
+# Per split, over the folds that reached each epoch: mean validation accuracy,
+# mean training loss and the range of seconds per epoch (log.csv: loss is the
+# 8th column, seconds the 10th).
+echo
+for s in $SPLITS; do
+  ds=${s%%:*}; kind=${s##*:}
+  cat "$out/$ds-$kind"-*/log.csv 2>/dev/null | awk -F, -v s="$ds $kind" '
+    $1 ~ /^[0-9]+$/ { e = $1; acc[e] += $9; loss[e] += $8; n[e]++; if (e > last) last = e
+      if (lo == "" || $10 < lo) lo = $10; if ($10 > hi) hi = $10 }
+    END { if (!last) exit
+      printf "%s: mean accuracy by epoch", s
+      for (i = 1; i <= last; i++) printf " %.2f", acc[i] / n[i]
+      printf "; mean loss by epoch"
+      for (i = 1; i <= last; i++) printf " %.3f", loss[i] / n[i]
+      printf "; %.0f-%.0f s/epoch\n", lo, hi }'
 done
