@@ -311,15 +311,16 @@ fn cli_train_end_to_end() {
         .map(|l| l.split(',').nth(2).unwrap())
         .collect();
     assert_eq!(lrs, ["1.000000e-3", "5.000000e-4"], "{log}");
-    let source = graspd::model::ModelCard::for_weights(
+    let card = graspd::model::ModelCard::for_weights(
         graspd::model::Arch::Ggcnn,
         &tuned.join("last.safetensors"),
     )
-    .unwrap()
-    .source;
+    .unwrap();
     assert!(
-        source.contains("lr 0.001 (warm-up 0 epochs from 0.2x, decay 0.5)"),
-        "{source}"
+        card.source
+            .contains("lr 0.001 (warm-up 0 epochs from 0.2x, decay 0.5)"),
+        "{}",
+        card.source
     );
     // Resuming it under another schedule would be another run: refused.
     let o = run(&["--resume", tuned.to_str().unwrap()], "3");
@@ -331,11 +332,6 @@ fn cli_train_end_to_end() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("decay must be in (0, 1]"), "{err}");
-    let card = graspd::model::ModelCard::for_weights(
-        graspd::model::Arch::Ggcnn,
-        &tuned.join("last.safetensors"),
-    )
-    .unwrap();
     let t = card.training.expect("[training] table");
     let init = t.get("init").and_then(|v| v.as_str()).unwrap_or_default();
     assert!(
