@@ -149,7 +149,7 @@ def build_modules():
             f = torch.cat([r1, r2, r3], 1)
             s = self.dilated[0](f) + self.dilated[1](f) + self.dilated[2](f)
             pooled = torch.cat([s.mean(1, keepdim=True), s.amax(1, keepdim=True)], 1)
-            fs = f * torch.sigmoid(self.spatial(pooled))
+            fs = s * torch.sigmoid(self.spatial(pooled))
             flat = f.flatten(2)
             n = f.shape[0]
             both = self.fc2(gelu(self.fc1(torch.cat([flat.mean(-1), flat.amax(-1)], 0))))

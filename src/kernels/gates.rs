@@ -93,11 +93,16 @@ impl CustomOp1 for GlobalMeanMax {
     }
 }
 
-/// `f * spatial + f * channel` with `spatial` `[n, 1, h, w]` and `channel`
-/// `[n, c]`: both gates applied and summed in one pass.
-pub fn apply_gates(f: &Tensor, spatial: &Tensor, channel: &Tensor) -> Result<Tensor> {
-    f.contiguous()?
-        .apply_op3_no_bwd(&spatial.contiguous()?, &channel.contiguous()?, &ApplyGates)
+/// CFAM's gated sum `s * spatial + f * channel` (paper 3.4: the dilated sum
+/// `s` under the spatial gate, the fused features `f` under the channel gate)
+/// with `spatial` `[n, 1, h, w]` and `channel` `[n, c]`, in one pass. candle's
+/// custom ops take at most three tensors, so the two gates travel as one
+/// `[n, h*w + c]` tensor (they are small next to `s` and `f`).
+pub fn apply_gates(s: &Tensor, f: &Tensor, spatial: &Tensor, channel: &Tensor) -> Result<Tensor> {
+    let n = spatial.dim(0)?;
+    let gates = Tensor::cat(&[&spatial.reshape((n, ()))?, &channel.contiguous()?], 1)?;
+    s.contiguous()?
+        .apply_op3_no_bwd(&f.contiguous()?, &gates.contiguous()?, &ApplyGates)
 }
 
 struct ApplyGates;
@@ -116,30 +121,31 @@ impl CustomOp3 for ApplyGates {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (n, c, h, w) = l1.shape().dims4()?;
-        if l2.shape().dims() != [n, 1, h, w] || l3.shape().dims() != [n, c] {
+        let plane = h * w;
+        if l2.shape() != l1.shape() || l3.shape().dims() != [n, plane + c] {
             candle_core::bail!(
-                "apply_gates: gates {:?} and {:?} do not fit {:?}",
+                "apply_gates: features {:?} and gates {:?} do not fit {:?}",
                 l2.shape(),
                 l3.shape(),
                 l1.shape()
             )
         }
-        let (f, sp, ch) = (
+        let (s, f, gates) = (
             contiguous_slice(s1, l1)?,
             contiguous_slice(s2, l2)?,
             contiguous_slice(s3, l3)?,
         );
-        let plane = h * w;
         let mut out = Unfilled::new(f.len());
         out.slots()
             .par_chunks_mut(plane.max(1))
             .enumerate()
             .for_each(|(p, dst)| {
-                let (img, g) = (p / c, ch[p]);
-                let src = &f[p * plane..][..plane];
-                let gate = &sp[img * plane..][..plane];
-                for ((d, &v), &s) in dst.iter_mut().zip(src).zip(gate) {
-                    d.write(v * s + v * g);
+                let img = p / c;
+                let row = &gates[img * (plane + c)..][..plane + c];
+                let (sp, g) = (&row[..plane], row[plane + p % c]);
+                let (src_s, src_f) = (&s[p * plane..][..plane], &f[p * plane..][..plane]);
+                for (((d, &vs), &vf), &a) in dst.iter_mut().zip(src_s).zip(src_f).zip(sp) {
+                    d.write(vs * a + vf * g);
                 }
             });
         // SAFETY: every plane was written above.
@@ -252,15 +258,16 @@ mod tests {
 
         let spatial = values(&[n, 1, h, w], 3);
         let channel = values(&[n, c], 4);
-        let want = (f.broadcast_mul(&spatial).unwrap()
+        // The spatial gate weighs the dilated sum `s`, the channel gate `f`.
+        let want = (s.broadcast_mul(&spatial).unwrap()
             + f.broadcast_mul(&channel.reshape((n, c, 1, 1)).unwrap())
                 .unwrap())
         .unwrap();
         assert_eq!(
-            max_diff(&apply_gates(&f, &spatial, &channel).unwrap(), &want),
+            max_diff(&apply_gates(&s, &f, &spatial, &channel).unwrap(), &want),
             0.0
         );
-        assert!(apply_gates(&f, &channel, &spatial).is_err());
+        assert!(apply_gates(&s, &f, &channel, &spatial).is_err());
 
         for k in [(2, 2), (1, 3), (7, 1)] {
             let want = f.max_pool2d_with_stride(k, k).unwrap();

@@ -17,6 +17,7 @@ pub mod plot;
 pub mod report;
 pub mod schedule;
 pub mod sources;
+pub mod step;
 pub mod targets;
 mod trainer;
 

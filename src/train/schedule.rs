@@ -2,12 +2,16 @@
 //! stepped once per epoch: `lr(epoch) = base_lr * factor(epoch)` with
 //!
 //! ```text
-//! factor(e) = w0 + (1 - w0) * e / W     for e < W   (linear warm-up)
-//! factor(e) = gamma^(e - W)             for e >= W  (exponential decay)
+//! factor(e) = w0 + (1 - w0) * e / (W - 1)   for e < W   (linear warm-up)
+//! factor(e) = gamma^(e - W)                 for e >= W  (exponential decay)
 //! ```
 //!
-//! `W = 5` warm-up epochs, `w0 = 0.2`, `gamma = 0.95`; epochs count from 0, so the
-//! first epoch trains at `0.2 * base_lr` and epoch 5 is the first at `base_lr`.
+//! `W = 5` warm-up epochs, `w0 = 0.2`, `gamma = 0.95`: the paper's (section 4.2)
+//! `lr(epoch) = min((epoch + 1) / 5, 0.95^(epoch - 5))`, epochs counted from 0 as
+//! `LambdaLR` does, so 0.2, 0.4, 0.6, 0.8, 1.0, 1.0, 0.95, ... (`W = 1` starts at
+//! the base rate). Before the paper's section 4.2 was at hand the warm-up read
+//! `w0 + (1 - w0) * e / W` (0.2, 0.36, ..., 0.84, 1.0); runs of that schedule
+//! resume under this one.
 //!
 //! `W` and `gamma` can be changed (`graspd train --warmup-epochs --lr-decay`) for
 //! fine-tuning: a run that starts from trained weights has no reason to drop to
@@ -75,7 +79,10 @@ impl Schedule {
     /// The `LambdaLR` multiplier for 0-based `epoch`.
     pub fn factor(&self, epoch: usize) -> f64 {
         if epoch < self.warmup_epochs {
-            let t = epoch as f64 / self.warmup_epochs as f64;
+            if self.warmup_epochs == 1 {
+                return 1.0;
+            }
+            let t = epoch as f64 / (self.warmup_epochs - 1) as f64;
             self.warmup_start + (1.0 - self.warmup_start) * t
         } else {
             self.gamma.powi((epoch - self.warmup_epochs) as i32)
@@ -93,18 +100,18 @@ mod tests {
 
     #[test]
     fn paper_schedule_epochs_0_to_10() {
-        // python3:
-        //   f = lambda e: 0.2 + 0.8 * e / 5 if e < 5 else 0.95 ** (e - 5)
+        // python3 (the paper's section 4.2 formula):
+        //   f = lambda e: min((e + 1) / 5, 0.95 ** (e - 5))
         //   [1e-3 * f(e) for e in range(11)]
-        //   -> [0.0002, 0.00035999999999999997, 0.0005200000000000001,
-        //       0.0006800000000000002, 0.0008400000000000001, 0.001, 0.00095,
-        //       0.0009025, 0.000857375, 0.0008145062499999999, 0.0007737809374999998]
+        //   -> [0.0002, 0.0004, 0.0006, 0.0008, 0.001, 0.001,
+        //       0.00095, 0.0009025, 0.000857375, 0.0008145062499999999,
+        //       0.0007737809374999998]
         let want = [
             0.0002,
-            0.00035999999999999997,
-            0.0005200000000000001,
-            0.0006800000000000002,
-            0.0008400000000000001,
+            0.0004,
+            0.0006,
+            0.0008,
+            0.001,
             0.001,
             0.00095,
             0.0009025,
@@ -142,10 +149,16 @@ mod tests {
         let constant = Schedule::with(1e-4, 0, 1.0).unwrap();
         assert!((0..20).all(|e| constant.lr(e) == 1e-4));
 
-        // Two warm-up epochs: 0.2x, 0.6x, then 1x and the decay.
+        // Two warm-up epochs: 0.2x, 1x, then 1x and the decay; one: 1x at once.
         let short = Schedule::with(1e-3, 2, 0.95).unwrap();
         let got: Vec<f64> = (0..4).map(|e| short.factor(e)).collect();
-        let want = [0.2, 0.6, 1.0, 0.95];
+        let want = [0.2, 1.0, 1.0, 0.95];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-12, "{got:?}");
+        }
+        let one = Schedule::with(1e-3, 1, 0.5).unwrap();
+        let got: Vec<f64> = (0..3).map(|e| one.factor(e)).collect();
+        let want = [1.0, 1.0, 0.5];
         for (g, w) in got.iter().zip(want) {
             assert!((g - w).abs() < 1e-12, "{got:?}");
         }

@@ -137,11 +137,12 @@ impl Cfam {
             let both = self.shared_fc(&gates::global_mean_max(&f)?)?;
             let channel =
                 candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
-            gates::apply_gates(&f, &spatial, &channel)?
+            gates::apply_gates(&s, &f, &spatial, &channel)?
         } else {
             let pooled = cat_channels(&[&s.mean_keepdim(1)?, &s.max_keepdim(1)?])?;
             let spatial = candle_nn::ops::sigmoid(&self.spatial.forward(&pooled)?)?;
-            let fs = f.broadcast_mul(&spatial)?;
+            // Paper 3.4: X_spatial = X_multi (x) W_spatial, the dilated sum gated.
+            let fs = s.broadcast_mul(&spatial)?;
             let (avg, max) = global_avg_max(&f)?;
             // One call on both descriptors: the FC is shared, and the layer table
             // must list its parameters once. Rows do not mix, so frames stay apart.
