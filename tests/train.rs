@@ -84,7 +84,7 @@ fn a_few_steps_reduce_the_loss() {
     let out = common::temp_dir("train", "loss");
     let mut cfg = config(small_spec(Arch::Ggcnn2, 32), &out);
     cfg.epochs = 8;
-    cfg.augment = false;
+    cfg.augment = graspd::train::Recipe::None;
     cfg.split = SplitKind::All;
     cfg.schedule.base_lr = 1e-2;
     let s = train(&cfg, &source(8, 40, 40, Pipeline::Cornell), &Device::Cpu).unwrap();

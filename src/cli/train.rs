@@ -20,8 +20,9 @@ use crate::train::{self, Schedule, TrainConfig};
 pub struct TrainArgs {
     #[command(flatten)]
     pub model: ModelArgs,
-    /// A dataset as KIND:DIR, KIND one of cornell, jacquard (repeat for several;
-    /// synthetic scenes in Cornell format are cornell:DIR).
+    /// A dataset as KIND:DIR, KIND one of cornell, jacquard, frames (repeat for
+    /// several; synthetic scenes in Cornell format are cornell:DIR; frames:DIR
+    /// is RGB-D frames without labels, which only teachers teach on).
     #[arg(long = "dataset", value_name = "KIND:DIR")]
     pub datasets: Vec<String>,
     /// Validation split: image:F/K[@SEED] (shuffled; fold F of K held out),
@@ -63,9 +64,24 @@ pub struct TrainArgs {
     /// Use only the first N frames of each dataset (quick runs).
     #[arg(long)]
     pub limit: Option<usize>,
-    /// No random rotation / zoom of Cornell frames.
+    /// Augmentation: full (any-angle rotation, scale, flip, crop anywhere that
+    /// keeps the grasps, depth and colour jitter, every dataset), reference (the
+    /// reference code's quarter turns and zoom of Cornell crops on the grasps),
+    /// none.
+    #[arg(long, default_value = "full")]
+    pub augment: String,
+    /// Same as --augment none.
     #[arg(long)]
     pub no_augment: bool,
+    /// A distillation teacher as ARCH:WEIGHTS[:WEIGHT] (repeatable): its maps
+    /// on each augmented training view are soft targets, with WEIGHT (default 1)
+    /// against the ground-truth term.
+    #[arg(long = "teacher", value_name = "ARCH:WEIGHTS[:WEIGHT]")]
+    pub teachers: Vec<String>,
+    /// Write a few augmented training samples (input and target maps as PNG)
+    /// to DIR, and stop without training.
+    #[arg(long, value_name = "DIR")]
+    pub preview_augment: Option<PathBuf>,
     /// Dropout before the heads (default: the architecture's preset).
     #[arg(long)]
     pub dropout: Option<f32>,
@@ -89,7 +105,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
         (Some(o), _) => o.clone(),
         (None, Some(r)) => r.clone(),
-        (None, None) => return Err(Error::invalid("--out DIR is required")),
+        (None, None) => match &a.preview_augment {
+            Some(dir) => dir.clone(),
+            None => return Err(Error::invalid("--out DIR is required")),
+        },
     };
     if a.datasets.is_empty() {
         return Err(Error::invalid("give at least one --dataset KIND:DIR"));
@@ -108,7 +127,21 @@ pub fn run(a: TrainArgs) -> Result<()> {
     cfg.schedule = Schedule::with(a.lr, a.warmup_epochs, a.lr_decay)?;
     cfg.seed = a.seed;
     cfg.split = split;
-    cfg.augment = !a.no_augment;
+    cfg.augment = if a.no_augment {
+        train::Recipe::None
+    } else {
+        a.augment.parse()?
+    };
+    cfg.teachers = a
+        .teachers
+        .iter()
+        .map(|t| t.parse())
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(dir) = &a.preview_augment {
+        let n = train::preview::write_preview(&cfg, &sources, dir)?;
+        eprintln!("wrote {n} augmented samples to {}", dir.display());
+        return Ok(());
+    }
     cfg.micro_batch = a.micro_batch;
     cfg.max_steps = a.max_steps;
     cfg.limit = a.limit;

@@ -5,7 +5,7 @@
 //! Jacquard, and the *training* normalisation `clip(d - mean, -1, 1)` for depth and
 //! `rgb/255 - mean` (one scalar mean) for colour, in numpy's float32 arithmetic.
 
-mod inpaint;
+pub(crate) mod inpaint;
 mod normalise;
 mod region;
 mod resize;

@@ -10,17 +10,25 @@
 //! `clip(d - mean, -1, 1)`, `rgb/255 - mean`, channels [depth, R, G, B]), so the
 //! network trains on exactly what it will see when serving.
 //!
+//! That is the reference recipe (`--augment reference`), kept for parity runs;
+//! [`Recipe::Full`] (the default) draws [`FullAug`]s instead, for Jacquard-style
+//! frames too (see [`super::augment_full`]).
+//!
 //! Rotations are exact pixel permutations with symmetric ('reflect about the
 //! edge') borders, as skimage's `rotate(mode='symmetric')` at multiples of 90°
 //! up to its floating-point rounding. Rectangle coordinates are truncated after
 //! each transform as the reference's `astype(int)` does.
 
+use std::fmt;
+use std::str::FromStr;
+
+use super::augment_full::{jitter, place_view, warp, FullAug};
 use super::targets::{draw_targets, Targets};
 use crate::data::GraspRect;
 use crate::error::{Error, Result};
 use crate::image_io::{Frame, RgbImage};
 use crate::map::Map2;
-use crate::model::ModelSpec;
+use crate::model::{Modality, ModelSpec};
 use crate::preprocess::{preprocess, InputGeometry};
 
 /// How a dataset's frames become network inputs.
@@ -32,7 +40,84 @@ pub enum Pipeline {
     Jacquard,
 }
 
-/// One augmentation draw.
+/// Which augmentation a run trains with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Recipe {
+    /// None: Cornell frames cropped around their grasps, Jacquard resized.
+    None,
+    /// The reference implementations' (quarter turns, zoom, crop on the grasps).
+    Reference,
+    /// Any-angle rotation, scale, flip, crop anywhere that keeps the grasps,
+    /// depth and colour jitter, on every dataset.
+    Full,
+}
+
+impl Recipe {
+    pub fn name(self) -> &'static str {
+        match self {
+            Recipe::None => "none",
+            Recipe::Reference => "reference",
+            Recipe::Full => "full",
+        }
+    }
+}
+
+impl fmt::Display for Recipe {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Recipe {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Recipe> {
+        match s {
+            "none" => Ok(Recipe::None),
+            "reference" => Ok(Recipe::Reference),
+            "full" => Ok(Recipe::Full),
+            other => Err(Error::invalid(format!(
+                "unknown augmentation '{other}' (none, reference, full)"
+            ))),
+        }
+    }
+}
+
+/// One sample's augmentation draw, of either recipe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Draw {
+    Reference(Aug),
+    Full(FullAug),
+}
+
+impl From<Aug> for Draw {
+    fn from(a: Aug) -> Draw {
+        Draw::Reference(a)
+    }
+}
+
+impl Recipe {
+    /// One sample's draw from the run's random stream. The reference recipe and
+    /// none always take the same two numbers, so their stream does not depend
+    /// on the datasets (and runs made before the full recipe replay the same).
+    pub fn draw(self, pipeline: Pipeline, rng: &mut crate::rng::Rng, size: usize) -> Draw {
+        if self == Recipe::Full {
+            return Draw::Full(FullAug::draw(rng, size));
+        }
+        let (q, z) = (rng.below(4) as u8, rng.uniform_in(0.5, 1.0) as f32);
+        Draw::Reference(
+            if self == Recipe::Reference && pipeline == Pipeline::Cornell {
+                Aug {
+                    quarter_turns: q,
+                    zoom: z,
+                }
+            } else {
+                Aug::NONE
+            },
+        )
+    }
+}
+
+/// One draw of the reference recipe.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Aug {
     /// Counter-clockwise quarter turns (as seen in the image), 0..4.
@@ -56,6 +141,9 @@ pub struct Prepared {
     pub targets: Targets,
     /// Ground-truth rectangles in network pixels (full length, for the metric).
     pub rects: Vec<GraspRect>,
+    /// What the network input was made from (raw units), for teachers, which
+    /// resize it to their own input size.
+    pub view: Frame,
 }
 
 pub fn prepare(
@@ -63,7 +151,7 @@ pub fn prepare(
     rects: &[GraspRect],
     pipeline: Pipeline,
     spec: &ModelSpec,
-    aug: Aug,
+    draw: impl Into<Draw>,
 ) -> Result<Prepared> {
     let size = spec.input_size;
     let rects: Vec<GraspRect> = rects
@@ -71,6 +159,10 @@ pub fn prepare(
         .filter(|r| r.corners.iter().flatten().all(|v| v.is_finite()))
         .copied()
         .collect();
+    let aug = match draw.into() {
+        Draw::Reference(a) => a,
+        Draw::Full(f) => return prepare_full(frame, &rects, pipeline, spec, &f),
+    };
     let (view, geometry, rects) = match pipeline {
         Pipeline::Cornell => {
             let (view, rects) = cornell_view(frame, &rects, size, aug)?;
@@ -91,7 +183,56 @@ pub fn prepare(
         input: pre.data,
         targets: draw_targets(&rects, size, spec.width_scale),
         rects,
+        view,
     })
+}
+
+/// The full recipe: Jacquard-style frames are first resized whole to the
+/// network size (as deployment does, anti-aliased), so both pipelines warp at
+/// a base scale of one network pixel per frame pixel.
+fn prepare_full(
+    frame: &Frame,
+    rects: &[GraspRect],
+    pipeline: Pipeline,
+    spec: &ModelSpec,
+    aug: &FullAug,
+) -> Result<Prepared> {
+    let size = spec.input_size;
+    let (base, rects) = match pipeline {
+        Pipeline::Cornell => (frame.clone(), rects.to_vec()),
+        Pipeline::Jacquard => {
+            let (w, h) = frame.size();
+            let (sx, sy) = (size as f32 / w as f32, size as f32 / h as f32);
+            let rects = rects
+                .iter()
+                .map(|r| map(r, |x, y| (x * sx, y * sy)))
+                .collect();
+            (resize_raw(frame, size)?, rects)
+        }
+    };
+    let t = place_view(aug, 1.0, base.size(), &rects, size);
+    let mut view = warp(&base, &t, size)?;
+    jitter(&mut view, aug);
+    let rects: Vec<GraspRect> = rects.iter().map(|r| t.rect(r)).collect();
+    let pre = preprocess(&view, spec.modality, size, &InputGeometry::CenterCrop)?;
+    Ok(Prepared {
+        input: pre.data,
+        targets: draw_targets(&rects, size, spec.width_scale),
+        rects,
+        view,
+    })
+}
+
+/// The whole frame resized to `size` x `size` in raw units (metres, u8), with
+/// the deployment resize; whichever of depth and colour the frame has.
+fn resize_raw(frame: &Frame, size: usize) -> Result<Frame> {
+    let modality = match (&frame.rgb, &frame.depth) {
+        (Some(_), Some(_)) => Modality::Rgbd,
+        (None, Some(_)) => Modality::Depth,
+        _ => Modality::Rgb,
+    };
+    let pre = preprocess(frame, modality, size, &InputGeometry::Resize)?;
+    Frame::new(pre.rgb_crop, pre.depth_crop)
 }
 
 /// The Cornell reference view: rotated, cropped and zoomed frame of `size` x

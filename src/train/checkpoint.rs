@@ -46,7 +46,11 @@ pub struct Provenance {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub schedule: Option<String>,
     pub seed: u64,
-    pub augment: bool,
+    /// The augmentation recipe (none, reference, full).
+    pub augment: String,
+    /// Distillation teachers: network, weights file, sha256, licence, weight.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub teachers: Vec<String>,
     pub input_geometry: String,
     /// The weights the run started from (`--weights`) and their card's
     /// `source`, when it did not start from a fresh initialisation.

@@ -11,19 +11,24 @@
 
 pub mod adam;
 pub mod augment;
+pub mod augment_full;
 pub mod checkpoint;
+pub mod frames;
 pub mod init;
 pub mod plot;
+pub mod preview;
 pub mod report;
 pub mod schedule;
 pub mod sources;
 pub mod step;
 pub mod targets;
+pub mod teacher;
 mod trainer;
 
 use std::path::PathBuf;
 
-pub use augment::{Aug, Pipeline, Prepared};
+pub use augment::{Aug, Draw, Pipeline, Prepared, Recipe};
+pub use augment_full::FullAug;
 pub use schedule::Schedule;
 pub use trainer::{train, TrainSummary};
 
@@ -49,6 +54,11 @@ pub trait SampleSource: Send + Sync {
         self.len() == 0
     }
     fn pipeline(&self) -> Pipeline;
+    /// Whether the frames come with grasp labels (`frames:DIR` do not: only
+    /// teachers teach on them).
+    fn labelled(&self) -> bool {
+        true
+    }
     fn load(&self, index: usize) -> Result<RawSample>;
     /// (train, validation) indices among the first `n` samples; [`SplitKind::All`]
     /// trains on everything and validates on nothing. The default treats every
@@ -117,8 +127,10 @@ pub struct TrainConfig {
     pub schedule: Schedule,
     pub seed: u64,
     pub split: SplitKind,
-    /// Random rotation and zoom of Cornell-style frames while training.
-    pub augment: bool,
+    /// The augmentation of training frames.
+    pub augment: Recipe,
+    /// Distillation teachers (soft targets on every training view).
+    pub teachers: Vec<teacher::TeacherArg>,
     /// Run each batch in slices of this many frames, summing their gradients
     /// (less memory; `None` = the whole batch at once, the paper's recipe).
     pub micro_batch: Option<usize>,
@@ -150,7 +162,8 @@ impl TrainConfig {
                 folds: 5,
                 seed: crate::data::split::DEFAULT_SEED,
             },
-            augment: true,
+            augment: Recipe::Full,
+            teachers: Vec::new(),
             micro_batch: None,
             max_steps: None,
             limit: None,

@@ -24,20 +24,23 @@ pub struct EpochRecord {
     pub loss_sin: f64,
     pub loss_width: f64,
     pub loss: f64,
+    /// Mean of the weighted teacher terms (included in `loss`), when distilling.
+    #[serde(default)]
+    pub loss_teacher: Option<f64>,
     pub val_accuracy: Option<f64>,
     /// Wall time of the epoch (training and validation).
     pub seconds: f64,
 }
 
 pub const CSV_HEADER: &str =
-    "epoch,step,lr,loss_pos,loss_cos,loss_sin,loss_width,loss,val_accuracy,seconds";
+    "epoch,step,lr,loss_pos,loss_cos,loss_sin,loss_width,loss,val_accuracy,seconds,loss_teacher";
 
 pub fn write_csv(path: &Path, history: &[EpochRecord]) -> Result<()> {
     let mut s = String::from(CSV_HEADER);
     s.push('\n');
     for r in history {
         s.push_str(&format!(
-            "{},{},{:.6e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.2}\n",
+            "{},{},{:.6e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.2},{}\n",
             r.epoch,
             r.step,
             r.lr,
@@ -49,7 +52,10 @@ pub fn write_csv(path: &Path, history: &[EpochRecord]) -> Result<()> {
             r.val_accuracy
                 .map(|a| format!("{a:.4}"))
                 .unwrap_or_default(),
-            r.seconds
+            r.seconds,
+            r.loss_teacher
+                .map(|t| format!("{t:.6}"))
+                .unwrap_or_default()
         ));
     }
     std::fs::write(path, s).map_err(|e| Error::io(path, e))

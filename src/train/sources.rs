@@ -49,8 +49,11 @@ impl SampleSource for DataSource {
     }
 }
 
-/// Open `KIND:DIR` (cornell, jacquard).
+/// Open `KIND:DIR` (cornell, jacquard, frames: unlabelled RGB-D frames).
 pub fn open(spec: &str) -> Result<Box<dyn SampleSource>> {
+    if let Some(dir) = spec.strip_prefix("frames:") {
+        return Ok(Box::new(super::frames::FramesSource::open(Path::new(dir))?));
+    }
     let spec: DatasetSpec = spec.parse()?;
     Ok(Box::new(DataSource::open(&spec)?))
 }

@@ -16,6 +16,20 @@ pub struct Batch {
     pub input: Vec<f32>,
     pub maps: [Vec<f32>; 4],
     pub rects: Vec<Vec<GraspRect>>,
+    /// Whether frame `i` has labels; the ground-truth term skips those that do
+    /// not (their `maps` are empty targets).
+    pub labelled: Vec<bool>,
+    /// Each teacher's four soft-target maps (`[n, S, S]` each) and its weight.
+    pub teachers: Vec<([Vec<f32>; 4], f32)>,
+}
+
+/// What one step's loss was made of.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepLoss {
+    /// The ground-truth smooth-L1 term of each map (pos, cos, sin, width).
+    pub terms: [f64; 4],
+    /// The weighted teacher terms, summed.
+    pub teacher: f64,
 }
 
 /// Smooth-L1 (Huber, beta 1), mean over all elements, as `F.smooth_l1_loss`.
@@ -25,7 +39,20 @@ pub fn smooth_l1(pred: &Tensor, target: &Tensor) -> CResult<Tensor> {
     ((q.sqr()? * 0.5)? + (a - &q)?)?.mean_all()
 }
 
-/// Forward, the four smooth-L1 terms, backward, Adam step; returns the terms.
+/// Smooth-L1 per frame of `[n, 1, S, S]` maps, weighted by `w` (`[n]`) and summed.
+fn smooth_l1_weighted(pred: &Tensor, target: &Tensor, w: &Tensor) -> CResult<Tensor> {
+    let a = (pred - target)?.abs()?;
+    let q = a.minimum(1f64)?;
+    let per_frame = ((q.sqr()? * 0.5)? + (a - &q)?)?.flatten_from(1)?.mean(1)?;
+    (per_frame * w)?.sum_all()
+}
+
+/// Forward, the loss, backward, Adam step; returns what the loss was made of.
+///
+/// The loss is the four maps' smooth-L1 against the ground truth, a mean over
+/// the labelled frames, plus each teacher's weight times the four maps'
+/// smooth-L1 against its soft targets, a mean over all frames. When every
+/// frame is labelled and there is no teacher this is exactly the paper's loss.
 ///
 /// With `micro < b.n` the batch runs in slices of `micro` frames whose gradients
 /// are summed, each weighted by its share of the batch, before the one Adam step:
@@ -38,12 +65,14 @@ pub fn train_step(
     spec: &crate::model::ModelSpec,
     micro: usize,
     device: &Device,
-) -> Result<[f64; 4]> {
+) -> Result<StepLoss> {
     let (channels, size) = (spec.in_channels(), spec.input_size);
     let plane = size * size;
     let micro = micro.clamp(1, b.n);
+    let labelled_total = b.labelled.iter().filter(|&&l| l).count();
     let mut acc: Option<candle_core::backprop::GradStore> = None;
-    let mut vals = [0f64; 4];
+    let mut vals = StepLoss::default();
+    let scalar = |t: &Tensor| -> Result<f64> { Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?) };
     for lo in (0..b.n).step_by(micro) {
         let n = micro.min(b.n - lo);
         let share = n as f64 / b.n as f64;
@@ -51,18 +80,49 @@ pub fn train_step(
         let x = Tensor::from_slice(input, (n, channels, size, size), device)?;
         let out = net.forward_t(&x, true)?;
         let preds = [&out.pos, &out.cos, &out.sin, &out.width];
-        let mut terms = Vec::with_capacity(4);
-        for (p, t) in preds.iter().zip(&b.maps) {
-            let t =
-                Tensor::from_slice(&t[lo * plane..(lo + n) * plane], (n, 1, size, size), device)?;
-            terms.push(smooth_l1(p, &t)?);
-        }
-        let loss = (((&terms[0] + &terms[1])? + &terms[2])? + &terms[3])?;
-        let grads = if n == b.n {
-            loss.backward()?
-        } else {
-            (loss * share)?.backward()?
+        let slice = |m: &Vec<f32>| {
+            Tensor::from_slice(&m[lo * plane..(lo + n) * plane], (n, 1, size, size), device)
         };
+        let labelled = &b.labelled[lo..lo + n];
+        let k = labelled.iter().filter(|&&l| l).count();
+        // This slice's ground-truth terms, already weighted by its share.
+        let mut gt = Vec::with_capacity(4);
+        if k == n && labelled_total == b.n {
+            for (p, t) in preds.iter().zip(&b.maps) {
+                let t = smooth_l1(p, &slice(t)?)?;
+                gt.push(if n == b.n { t } else { (t * share)? });
+            }
+        } else if k > 0 {
+            let w: Vec<f32> = labelled
+                .iter()
+                .map(|&l| if l { 1.0 / labelled_total as f32 } else { 0.0 })
+                .collect();
+            let w = Tensor::from_vec(w, n, device)?;
+            for (p, t) in preds.iter().zip(&b.maps) {
+                gt.push(smooth_l1_weighted(p, &slice(t)?, &w)?);
+            }
+        }
+        let mut loss: Option<Tensor> = None;
+        let mut add = |t: &Tensor| -> Result<()> {
+            loss = Some(match loss.take() {
+                None => t.clone(),
+                Some(l) => (l + t)?,
+            });
+            Ok(())
+        };
+        for (v, t) in vals.terms.iter_mut().zip(&gt) {
+            add(t)?;
+            *v += scalar(t)?;
+        }
+        for (maps, weight) in &b.teachers {
+            for (p, t) in preds.iter().zip(maps) {
+                let t = (smooth_l1(p, &slice(t)?)? * (*weight as f64 * share))?;
+                add(&t)?;
+                vals.teacher += scalar(&t)?;
+            }
+        }
+        let Some(loss) = loss else { continue };
+        let grads = loss.backward()?;
         acc = Some(match acc {
             None => grads,
             Some(mut a) => {
@@ -70,9 +130,6 @@ pub fn train_step(
                 a
             }
         });
-        for (v, t) in vals.iter_mut().zip(&terms) {
-            *v += share * t.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-        }
     }
     if let Some(g) = acc {
         adam.step(&g)?;

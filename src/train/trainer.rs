@@ -10,10 +10,11 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::adam::{Adam, AdamConfig};
-use super::augment::{prepare, Aug, Pipeline};
+use super::augment::{prepare, Aug, Draw, Recipe};
 use super::checkpoint::{self, Provenance, RunState};
 use super::report::{self, EpochRecord, Progress};
 use super::step::{train_step, Batch};
+use super::teacher::Teacher;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
 use crate::error::{Error, Result};
@@ -41,7 +42,7 @@ pub struct TrainSummary {
 struct Item {
     source: usize,
     index: usize,
-    aug: Aug,
+    aug: Draw,
 }
 
 pub fn train(
@@ -64,15 +65,28 @@ pub fn train(
         let n = cfg.limit.map_or(src.len(), |l| l.min(src.len()));
         let (t, v) = src.split(&cfg.split, n)?;
         train_items.extend(t.into_iter().map(|i| (s, i)));
-        val_items.extend(v.into_iter().map(|index| Item {
-            source: s,
-            index,
-            aug: Aug::NONE,
-        }));
+        // Frames without labels train (through teachers) but cannot validate.
+        if src.labelled() {
+            val_items.extend(v.into_iter().map(|index| Item {
+                source: s,
+                index,
+                aug: Aug::NONE.into(),
+            }));
+        }
     }
     if train_items.is_empty() {
         return Err(Error::invalid("the training split is empty"));
     }
+    if cfg.teachers.is_empty() && sources.iter().all(|s| !s.labelled()) {
+        return Err(Error::invalid(
+            "no dataset has labels and no --teacher is given: nothing to learn from",
+        ));
+    }
+    let teachers = cfg
+        .teachers
+        .iter()
+        .map(|t| Teacher::load(t, &Device::Cpu))
+        .collect::<Result<Vec<_>>>()?;
 
     let mut varmap = VarMap::new();
     let net = build(spec, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
@@ -101,7 +115,7 @@ pub fn train(
         })
         .collect();
     let fingerprint = format!(
-        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]",
+        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}",
         spec.id(),
         spec.input_size,
         cfg.batch_size,
@@ -112,10 +126,22 @@ pub fn train(
             .unwrap_or_default(),
         cfg.seed,
         cfg.split,
-        cfg.augment,
+        // The reference recipe and none print as the boolean they were
+        // before the full recipe existed, so those runs still resume.
+        match cfg.augment {
+            Recipe::Reference => "true",
+            Recipe::None => "false",
+            Recipe::Full => "full",
+        },
         cfg.limit,
         cfg.max_steps,
-        data.join("; ")
+        data.join("; "),
+        if teachers.is_empty() {
+            String::new()
+        } else {
+            let t: Vec<&str> = teachers.iter().map(|t| t.describe.as_str()).collect();
+            format!(" teachers [{}]", t.join("; "))
+        }
     );
     let dropout_seed = rng.next_u64();
     let mut state = RunState {
@@ -154,6 +180,7 @@ pub fn train(
         &train_items,
         &val_items,
         data_used,
+        &teachers,
     );
     set_dropout_seed(previous_dropout);
     let seconds_per_step = result?;
@@ -190,6 +217,7 @@ fn run_epochs(
     train_items: &[(usize, usize)],
     val_items: &[Item],
     data: Vec<String>,
+    teachers: &[Teacher],
 ) -> Result<f64> {
     let spec = &cfg.spec;
     let init = cfg.init_weights.as_deref().map(describe_init);
@@ -205,16 +233,9 @@ fn run_epochs(
         let plan: Vec<Item> = order
             .iter()
             .map(|&(source, index)| {
-                // Always draw both numbers so the stream does not depend on the datasets.
-                let (q, z) = (rng.below(4) as u8, rng.uniform_in(0.5, 1.0) as f32);
-                let aug = if cfg.augment && sources[source].pipeline() == Pipeline::Cornell {
-                    Aug {
-                        quarter_turns: q,
-                        zoom: z,
-                    }
-                } else {
-                    Aug::NONE
-                };
+                let aug = cfg
+                    .augment
+                    .draw(sources[source].pipeline(), rng, spec.input_size);
                 Item { source, index, aug }
             })
             .collect();
@@ -224,13 +245,14 @@ fn run_epochs(
         }
         let steps = batches.len();
         let mut sums = [0f64; 4];
+        let mut teacher_sum = 0f64;
         let step_clock = Instant::now();
         std::thread::scope(|scope| -> Result<()> {
             let (tx, rx) = sync_channel::<Result<Batch>>(1);
             let plan = &batches;
             scope.spawn(move || {
                 for b in plan {
-                    if tx.send(assemble(sources, b, spec)).is_err() {
+                    if tx.send(assemble(sources, b, spec, teachers)).is_err() {
                         break;
                     }
                 }
@@ -241,11 +263,12 @@ fn run_epochs(
                     .map_err(|_| Error::invalid("batch preparation thread stopped"))??;
                 let micro = cfg.micro_batch.unwrap_or(cfg.batch_size);
                 let parts = train_step(net, adam, &batch, spec, micro, device)?;
-                for (s, p) in sums.iter_mut().zip(parts) {
+                for (s, p) in sums.iter_mut().zip(parts.terms) {
                     *s += p;
                 }
+                teacher_sum += parts.teacher;
                 state.step = adam.step_count();
-                let total: f64 = sums.iter().sum::<f64>() / (i + 1) as f64;
+                let total: f64 = (sums.iter().sum::<f64>() + teacher_sum) / (i + 1) as f64;
                 progress.step(epoch + 1, cfg.epochs, i + 1, steps, total, lr);
             }
             Ok(())
@@ -265,7 +288,8 @@ fn run_epochs(
             loss_cos: m[1],
             loss_sin: m[2],
             loss_width: m[3],
-            loss: m.iter().sum(),
+            loss: m.iter().sum::<f64>() + teacher_sum / steps as f64,
+            loss_teacher: (!teachers.is_empty()).then(|| teacher_sum / steps as f64),
             val_accuracy,
             seconds: started.elapsed().as_secs_f64(),
         };
@@ -288,10 +312,17 @@ fn run_epochs(
             base_lr: cfg.schedule.base_lr,
             schedule: cfg.schedule.difference(),
             seed: cfg.seed,
-            augment: cfg.augment,
-            input_geometry:
-                "cornell: crop of the input size around the grasps; jacquard: whole frame resized"
+            augment: cfg.augment.to_string(),
+            teachers: teachers.iter().map(|t| t.describe.clone()).collect(),
+            input_geometry: match cfg.augment {
+                Recipe::Full => "cornell: crop of the input size placed anywhere that keeps the \
+                                 grasps, rotated, scaled and flipped; jacquard: whole frame \
+                                 resized, then the same"
                     .into(),
+                _ => "cornell: crop of the input size around the grasps; jacquard: whole frame \
+                      resized"
+                    .into(),
+            },
             init: init.clone(),
             val_accuracy,
             train_loss: Some(record.loss),
@@ -316,6 +347,7 @@ fn assemble(
     sources: &[Box<dyn SampleSource>],
     items: &[Item],
     spec: &crate::model::ModelSpec,
+    teachers: &[Teacher],
 ) -> Result<Batch> {
     let plane = spec.input_size * spec.input_size;
     let mut b = Batch {
@@ -323,7 +355,10 @@ fn assemble(
         input: Vec::with_capacity(items.len() * spec.in_channels() * plane),
         maps: std::array::from_fn(|_| Vec::with_capacity(items.len() * plane)),
         rects: Vec::with_capacity(items.len()),
+        labelled: Vec::with_capacity(items.len()),
+        teachers: Vec::with_capacity(teachers.len()),
     };
+    let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {
         let src = &sources[it.source];
         let raw = src.load(it.index)?;
@@ -341,6 +376,15 @@ fn assemble(
             dst.extend_from_slice(&m);
         }
         b.rects.push(p.rects);
+        b.labelled.push(src.labelled());
+        if !teachers.is_empty() {
+            views.push(p.view);
+        }
+    }
+    let views: Vec<&crate::image_io::Frame> = views.iter().collect();
+    for t in teachers {
+        b.teachers
+            .push((t.soft_targets(&views, spec.input_size)?, t.weight));
     }
     Ok(b)
 }
@@ -363,7 +407,7 @@ fn validate(
     };
     let mut correct = 0usize;
     for chunk in items.chunks(cfg.batch_size) {
-        let b = assemble(sources, chunk, spec)?;
+        let b = assemble(sources, chunk, spec, &[])?;
         let x = Tensor::from_slice(&b.input, (b.n, spec.in_channels(), s, s), device)?;
         let out = net.forward_t(&x, false)?;
         for i in 0..b.n {
