@@ -2,6 +2,7 @@
 //! parses, sets up logging and turns domain errors into one clear line and a
 //! non-zero exit code (never a panic trace for bad input).
 
+mod agree;
 mod bench;
 mod detect;
 mod eval;
@@ -41,6 +42,8 @@ enum Command {
     Detect(detect::DetectArgs),
     /// Evaluate a model on a Cornell or Jacquard dataset (rectangle metric).
     Eval(eval::EvalArgs),
+    /// How often one model's top grasps match another's, from two eval reports.
+    Agree(agree::AgreeArgs),
     /// Run the network on tensor `x` of a safetensors file; write pos/cos/sin/width.
     Forward(forward::ForwardArgs),
     /// Parameter count, FLOPs per frame, layer table and shapes of a network.
@@ -80,6 +83,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Detect(a) => detect::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Agree(a) => agree::run(a),
         Command::Forward(a) => forward::run(a),
         Command::ModelInfo(a) => model_info::run(a),
         Command::Load(a) => load::run(a),

@@ -5,11 +5,12 @@
 //! (predictions straight from the network maps, GT moved into the network view);
 //! see [`protocol`] for where the view is placed and [`metric`] for the match rule.
 
+pub mod agreement;
 pub mod metric;
 pub mod overlay;
 pub mod protocol;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub use metric::{match_grasps, MatchResult};
 pub use protocol::{Corners64, Protocol};
@@ -40,7 +41,7 @@ impl Default for EvalConfig {
 }
 
 /// One image's outcome.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ImageResult {
     pub id: String,
     /// The best grasp in original-image pixels (None: no peak above the threshold).
@@ -54,17 +55,17 @@ pub struct ImageResult {
     pub gt_count: usize,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {
     pub success: usize,
     pub total: usize,
     pub accuracy: f64,
     /// Samples left out because they have no usable GT rectangle.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub skipped: Vec<String>,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EvalReport {
     pub model: String,
     pub dataset: String,

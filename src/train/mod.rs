@@ -1,10 +1,15 @@
 //! `graspd train`: the paper's training recipe for every network of the crate.
 //!
 //! Adam (lr 1e-3, betas 0.9/0.999, eps 1e-8, no weight decay), a per-epoch
-//! LambdaLR (5 warm-up epochs from 0.2x, then 0.95^(e-5); both can be changed to
+//! LambdaLR (`min((e+1)/5, 0.95^(e-5))`; both parts can be changed to
 //! fine-tune, see [`Schedule::with`]), smooth-L1 (beta 1,
-//! mean) summed over the pos/cos/sin/width maps, batch 16; Cornell-style frames
-//! are augmented (90° rotations, zoom 0.5..1), Jacquard-style frames resized.
+//! mean) summed over the pos/cos/sin/width maps, batch 16. Frames are augmented
+//! by [`Recipe::Full`] (any-angle rotation, scale, flip, a crop placed anywhere
+//! that keeps the grasps, depth and colour jitter; [`augment_full`]) unless
+//! `--augment reference` asks for the reference code's (90° rotations, zoom
+//! 0.5..1 of Cornell crops centred on the grasps; Jacquard resized). Optional
+//! [`teacher`]s add soft targets on the same views, which also lets frames
+//! without labels ([`frames`]) train.
 //! Everything random comes from one seeded [`crate::rng::Rng`] whose state, with the
 //! optimizer moments, is checkpointed each epoch: `--resume` continues the very
 //! same run.
