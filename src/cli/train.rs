@@ -78,6 +78,10 @@ pub struct TrainArgs {
     /// against the ground-truth term.
     #[arg(long = "teacher", value_name = "ARCH:WEIGHTS[:WEIGHT]")]
     pub teachers: Vec<String>,
+    /// Teach only on these datasets: 0-based indices in --dataset order,
+    /// comma-separated (default: every dataset).
+    #[arg(long, value_name = "I,J,...", value_delimiter = ',')]
+    pub distill_on: Option<Vec<usize>>,
     /// Write a few augmented training samples (input and target maps as PNG)
     /// to DIR, and stop without training.
     #[arg(long, value_name = "DIR")]
@@ -137,6 +141,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         .iter()
         .map(|t| t.parse())
         .collect::<Result<Vec<_>>>()?;
+    cfg.distill_on = a.distill_on.clone();
     if let Some(dir) = &a.preview_augment {
         let n = train::preview::write_preview(&cfg, &sources, dir)?;
         eprintln!("wrote {n} augmented samples to {}", dir.display());

@@ -51,6 +51,9 @@ pub struct Provenance {
     /// Distillation teachers: network, weights file, sha256, licence, weight.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub teachers: Vec<String>,
+    /// The datasets the teachers taught on, when not all of them.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub distill_on: Vec<String>,
     pub input_geometry: String,
     /// The weights the run started from (`--weights`) and their card's
     /// `source`, when it did not start from a fresh initialisation.

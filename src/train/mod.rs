@@ -136,6 +136,9 @@ pub struct TrainConfig {
     pub augment: Recipe,
     /// Distillation teachers (soft targets on every training view).
     pub teachers: Vec<teacher::TeacherArg>,
+    /// Indices (in dataset order) of the datasets the teachers teach on;
+    /// `None` = all. A teacher that is poor on some data should not teach there.
+    pub distill_on: Option<Vec<usize>>,
     /// Run each batch in slices of this many frames, summing their gradients
     /// (less memory; `None` = the whole batch at once, the paper's recipe).
     pub micro_batch: Option<usize>,
@@ -169,6 +172,7 @@ impl TrainConfig {
             },
             augment: Recipe::Full,
             teachers: Vec::new(),
+            distill_on: None,
             micro_batch: None,
             max_steps: None,
             limit: None,

@@ -21,6 +21,9 @@ pub struct Batch {
     pub labelled: Vec<bool>,
     /// Each teacher's four soft-target maps (`[n, S, S]` each) and its weight.
     pub teachers: Vec<([Vec<f32>; 4], f32)>,
+    /// Whether the teachers' term covers frame `i` (`--distill-on`); empty
+    /// means every frame.
+    pub distilled: Vec<bool>,
 }
 
 /// What one step's loss was made of.
@@ -51,7 +54,7 @@ fn smooth_l1_weighted(pred: &Tensor, target: &Tensor, w: &Tensor) -> CResult<Ten
 ///
 /// The loss is the four maps' smooth-L1 against the ground truth, a mean over
 /// the labelled frames, plus each teacher's weight times the four maps'
-/// smooth-L1 against its soft targets, a mean over all frames. When every
+/// smooth-L1 against its soft targets, a mean over the distilled frames. When every
 /// frame is labelled and there is no teacher this is exactly the paper's loss.
 ///
 /// With `micro < b.n` the batch runs in slices of `micro` frames whose gradients
@@ -70,6 +73,8 @@ pub fn train_step(
     let plane = size * size;
     let micro = micro.clamp(1, b.n);
     let labelled_total = b.labelled.iter().filter(|&&l| l).count();
+    let distilled = |i: usize| b.distilled.get(i).copied().unwrap_or(true);
+    let distilled_total = (0..b.n).filter(|&i| distilled(i)).count();
     let mut acc: Option<candle_core::backprop::GradStore> = None;
     let mut vals = StepLoss::default();
     let scalar = |t: &Tensor| -> Result<f64> { Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?) };
@@ -114,9 +119,27 @@ pub fn train_step(
             add(t)?;
             *v += scalar(t)?;
         }
-        for (maps, weight) in &b.teachers {
+        let k = (lo..lo + n).filter(|&i| distilled(i)).count();
+        let mask = if k == n && distilled_total == b.n {
+            None
+        } else {
+            let w: Vec<f32> = (lo..lo + n)
+                .map(|i| {
+                    if distilled(i) {
+                        1.0 / distilled_total as f32
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            Some(Tensor::from_vec(w, n, device)?)
+        };
+        for (maps, weight) in b.teachers.iter().filter(|_| k > 0) {
             for (p, t) in preds.iter().zip(maps) {
-                let t = (smooth_l1(p, &slice(t)?)? * (*weight as f64 * share))?;
+                let t = match &mask {
+                    None => (smooth_l1(p, &slice(t)?)? * (*weight as f64 * share))?,
+                    Some(w) => (smooth_l1_weighted(p, &slice(t)?, w)? * *weight as f64)?,
+                };
                 add(&t)?;
                 vals.teacher += scalar(&t)?;
             }

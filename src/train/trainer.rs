@@ -77,6 +77,17 @@ pub fn train(
     if train_items.is_empty() {
         return Err(Error::invalid("the training split is empty"));
     }
+    if let Some(bad) = cfg
+        .distill_on
+        .iter()
+        .flatten()
+        .find(|&&i| i >= sources.len())
+    {
+        return Err(Error::invalid(format!(
+            "--distill-on {bad}: there are only {} datasets (0-based, in --dataset order)",
+            sources.len()
+        )));
+    }
     if cfg.teachers.is_empty() && sources.iter().all(|s| !s.labelled()) {
         return Err(Error::invalid(
             "no dataset has labels and no --teacher is given: nothing to learn from",
@@ -140,7 +151,12 @@ pub fn train(
             String::new()
         } else {
             let t: Vec<&str> = teachers.iter().map(|t| t.describe.as_str()).collect();
-            format!(" teachers [{}]", t.join("; "))
+            let on = cfg
+                .distill_on
+                .as_ref()
+                .map(|on| format!(" on datasets {on:?}"))
+                .unwrap_or_default();
+            format!(" teachers [{}]{on}", t.join("; "))
         }
     );
     let dropout_seed = rng.next_u64();
@@ -252,7 +268,16 @@ fn run_epochs(
             let plan = &batches;
             scope.spawn(move || {
                 for b in plan {
-                    if tx.send(assemble(sources, b, spec, teachers)).is_err() {
+                    if tx
+                        .send(assemble(
+                            sources,
+                            b,
+                            spec,
+                            teachers,
+                            cfg.distill_on.as_deref(),
+                        ))
+                        .is_err()
+                    {
                         break;
                     }
                 }
@@ -314,6 +339,10 @@ fn run_epochs(
             seed: cfg.seed,
             augment: cfg.augment.to_string(),
             teachers: teachers.iter().map(|t| t.describe.clone()).collect(),
+            distill_on: match (&cfg.distill_on, teachers.is_empty()) {
+                (Some(on), false) => on.iter().map(|&i| data[i].clone()).collect(),
+                _ => Vec::new(),
+            },
             input_geometry: match cfg.augment {
                 Recipe::Full => "cornell: crop of the input size placed anywhere that keeps the \
                                  grasps, rotated, scaled and flipped; jacquard: whole frame \
@@ -348,6 +377,7 @@ fn assemble(
     items: &[Item],
     spec: &crate::model::ModelSpec,
     teachers: &[Teacher],
+    distill_on: Option<&[usize]>,
 ) -> Result<Batch> {
     let plane = spec.input_size * spec.input_size;
     let mut b = Batch {
@@ -357,6 +387,7 @@ fn assemble(
         rects: Vec::with_capacity(items.len()),
         labelled: Vec::with_capacity(items.len()),
         teachers: Vec::with_capacity(teachers.len()),
+        distilled: Vec::with_capacity(items.len()),
     };
     let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {
@@ -377,6 +408,8 @@ fn assemble(
         }
         b.rects.push(p.rects);
         b.labelled.push(src.labelled());
+        b.distilled
+            .push(distill_on.is_none_or(|on| on.contains(&it.source)));
         if !teachers.is_empty() {
             views.push(p.view);
         }
@@ -407,7 +440,7 @@ fn validate(
     };
     let mut correct = 0usize;
     for chunk in items.chunks(cfg.batch_size) {
-        let b = assemble(sources, chunk, spec, &[])?;
+        let b = assemble(sources, chunk, spec, &[], None)?;
         let x = Tensor::from_slice(&b.input, (b.n, spec.in_channels(), s, s), device)?;
         let out = net.forward_t(&x, false)?;
         for i in 0..b.n {
