@@ -168,15 +168,11 @@ pub fn prepare(
             let (view, rects) = cornell_view(frame, &rects, size, aug)?;
             (view, InputGeometry::CenterCrop, rects)
         }
-        Pipeline::Jacquard => {
-            let (w, h) = frame.size();
-            let (sx, sy) = (size as f32 / w as f32, size as f32 / h as f32);
-            let rects = rects
-                .iter()
-                .map(|r| map(r, |x, y| (x * sx, y * sy)))
-                .collect();
-            (frame.clone(), InputGeometry::Resize, rects)
-        }
+        Pipeline::Jacquard => (
+            frame.clone(),
+            InputGeometry::Resize,
+            resized_rects(frame, &rects, size),
+        ),
     };
     let pre = preprocess(&view, spec.modality, size, &geometry)?;
     Ok(Prepared {
@@ -200,15 +196,7 @@ fn prepare_full(
     let size = spec.input_size;
     let (base, rects) = match pipeline {
         Pipeline::Cornell => (frame.clone(), rects.to_vec()),
-        Pipeline::Jacquard => {
-            let (w, h) = frame.size();
-            let (sx, sy) = (size as f32 / w as f32, size as f32 / h as f32);
-            let rects = rects
-                .iter()
-                .map(|r| map(r, |x, y| (x * sx, y * sy)))
-                .collect();
-            (resize_raw(frame, size)?, rects)
-        }
+        Pipeline::Jacquard => (resize_raw(frame, size)?, resized_rects(frame, rects, size)),
     };
     let t = place_view(aug, 1.0, base.size(), &rects, size);
     let mut view = warp(&base, &t, size)?;
@@ -221,6 +209,16 @@ fn prepare_full(
         rects,
         view,
     })
+}
+
+/// `rects` of `frame` in the pixels of the frame resized whole to `size` x `size`.
+fn resized_rects(frame: &Frame, rects: &[GraspRect], size: usize) -> Vec<GraspRect> {
+    let (w, h) = frame.size();
+    let (sx, sy) = (size as f32 / w as f32, size as f32 / h as f32);
+    rects
+        .iter()
+        .map(|r| map(r, |x, y| (x * sx, y * sy)))
+        .collect()
 }
 
 /// The whole frame resized to `size` x `size` in raw units (metres, u8), with
