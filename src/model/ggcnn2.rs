@@ -12,7 +12,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::grconvnet::GraspHeads;
-use super::layers::{resize_bilinear, Conv2d, ConvSpec};
+use super::layers::{max_pool2d, resize_bilinear, Conv2d, ConvSpec};
 use super::summary::{self, LayerRecord};
 use super::{GraspMaps, GraspNet, ModelSpec};
 use crate::kernels::Act;
@@ -139,7 +139,7 @@ impl GraspNet for Ggcnn2 {
                 Stage::ConvRelu(conv) if train => conv.forward(&x)?.relu()?,
                 Stage::ConvRelu(conv) => conv.forward_fused(&x, None, Act::Relu, None)?,
                 Stage::MaxPool2(name) => {
-                    let y = x.max_pool2d(2)?;
+                    let y = max_pool2d(&x, (2, 2))?;
                     // Three comparisons per output pixel.
                     record(name, "MaxPool2d", &x, &y, 3);
                     y

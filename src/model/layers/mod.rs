@@ -13,6 +13,6 @@ pub use batch_norm::BatchNorm2d;
 pub use conv::{forward_stacked, forward_summed, Conv2d, ConvSpec};
 pub use conv_transpose::{ConvTranspose2d, ConvTransposeSpec};
 pub use ops::{
-    cat_channels, dropout_state, gelu_tanh, resize_bilinear, set_dropout_seed, to_f32, Dropout,
-    Linear,
+    amax_keepdim, cat_channels, dropout_state, gelu_tanh, max_pool2d, resize_bilinear,
+    set_dropout_seed, to_f32, Dropout, Linear,
 };

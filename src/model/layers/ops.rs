@@ -118,6 +118,56 @@ pub fn gelu_tanh(x: &Tensor) -> Result<Tensor> {
     kernels::gelu(x)
 }
 
+/// Max pooling of `[N, C, H, W]` over non-overlapping `(kh, kw)` windows
+/// (stride = kernel, trailing rows and columns dropped, as `nn.MaxPool2d`).
+///
+/// candle's own `max_pool2d` backward (0.11) multiplies each window's gradient
+/// by (its number of maxima) / (kh * kw) instead of dividing by the number of
+/// maxima: a unique maximum gets 1/4 of its gradient through a 2x2 pool, 1/64
+/// through an 8x8 one. So while gradients are tracked the windows become axes
+/// of a reshape and are reduced with `max`, whose backward hands the whole
+/// gradient to the maximum (to each of tied maxima, where PyTorch picks one;
+/// ties of real-valued activations do not occur in practice). Inference keeps
+/// candle's pooling kernel: the two forwards are the same maxima.
+pub fn max_pool2d(x: &Tensor, (kh, kw): (usize, usize)) -> Result<Tensor> {
+    if !x.track_op() {
+        return x.max_pool2d_with_stride((kh, kw), (kh, kw));
+    }
+    let (n, c, h, w) = x.dims4()?;
+    let (oh, ow) = (h / kh, w / kw);
+    if oh == 0 || ow == 0 {
+        candle_core::bail!("max pool {kh}x{kw} of a {h}x{w} input")
+    }
+    let x = if (oh * kh, ow * kw) == (h, w) {
+        x.clone()
+    } else {
+        x.narrow(2, 0, oh * kh)?.narrow(3, 0, ow * kw)?
+    };
+    x.contiguous()?
+        .reshape((n, c, oh, kh, ow, kw))?
+        .max_keepdim(5)?
+        .max_keepdim(3)?
+        .reshape((n, c, oh, ow))
+}
+
+/// `x.max_keepdim(dim)` with the gradient of PyTorch's `amax`: split evenly
+/// among tied maxima. candle's `max` backward gives each tied element the whole
+/// gradient, so k ties pass on k times it; ties are common where the maximum is
+/// taken over an upsampled map (bilinear upsampling by 4 repeats its border
+/// rows and columns, as in CFAM's channel descriptor of the resized X3).
+pub fn amax_keepdim(x: &Tensor, dim: usize) -> Result<Tensor> {
+    let m = x.max_keepdim(dim)?;
+    if !x.track_op() {
+        return Ok(m);
+    }
+    let m = m.detach();
+    let ties = x.broadcast_eq(&m)?.to_dtype(x.dtype())?;
+    let share = ties.broadcast_div(&ties.sum_keepdim(dim)?)?.detach();
+    let t = (x * share)?.sum_keepdim(dim)?;
+    // The value stays the exact maximum (t - t is 0); the gradient is t's.
+    m + (&t - t.detach())?
+}
+
 /// Bilinear resize of `[N, C, H, W]` to `(out_h, out_w)`, PyTorch
 /// `F.interpolate(mode="bilinear")` semantics for either `align_corners`.
 /// Both forms have a backward pass (candle's `upsample_bilinear2d` has none).
@@ -157,6 +207,68 @@ pub fn to_f32(x: &Tensor) -> Result<Tensor> {
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    #[test]
+    fn max_pool_sends_the_whole_gradient_to_each_maximum() {
+        // PyTorch (F.max_pool2d(x, 2) of this x, loss (pool * w).sum()):
+        // x.grad is w at each window's maximum and 0 elsewhere.
+        let dev = Device::Cpu;
+        let x0 = Tensor::new(
+            &[[[
+                [1f32, 5., 2., 0.],
+                [3., 4., 7., 1.],
+                [0., 2., 1., 9.],
+                [8., 1., 3., 2.],
+                [6., 6., 6., 6.],
+            ]]],
+            &dev,
+        )
+        .unwrap();
+        let x = candle_core::Var::from_tensor(&x0).unwrap();
+        let w = Tensor::new(&[[[[10f32, 20.], [30., 40.]]]], &dev).unwrap();
+        let y = max_pool2d(x.as_tensor(), (2, 2)).unwrap();
+        // Inference (no gradient tracked) gives the same maxima.
+        let eval = max_pool2d(&x0, (2, 2)).unwrap();
+        let maxima: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(maxima, vec![5., 7., 8., 9.]);
+        assert_eq!(
+            eval.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            maxima
+        );
+        let grads = (y * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g: Vec<Vec<f32>> = grads
+            .get(x.as_tensor())
+            .unwrap()
+            .get(0)
+            .unwrap()
+            .get(0)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        let want = vec![
+            vec![0f32, 10., 0., 0.],
+            vec![0., 0., 20., 0.],
+            vec![0., 0., 0., 40.],
+            vec![30., 0., 0., 0.],
+            vec![0., 0., 0., 0.],
+        ];
+        assert_eq!(g, want);
+    }
+
+    #[test]
+    fn amax_splits_the_gradient_among_ties() {
+        // PyTorch: x = tensor([[1., 3., 3.], [2., 0., 5.]], requires_grad=True)
+        // (x.amax(1, keepdim=True) * tensor([[10.], [20.]])).sum().backward()
+        // x.grad -> [[0, 5, 5], [0, 0, 20]]
+        let dev = Device::Cpu;
+        let x = candle_core::Var::new(&[[1f32, 3., 3.], [2., 0., 5.]], &dev).unwrap();
+        let y = amax_keepdim(x.as_tensor(), 1).unwrap();
+        assert_eq!(y.to_vec2::<f32>().unwrap(), vec![vec![3.], vec![5.]]);
+        let w = Tensor::new(&[[10f32], [20.]], &dev).unwrap();
+        let grads = (y * w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g: Vec<Vec<f32>> = grads.get(x.as_tensor()).unwrap().to_vec2().unwrap();
+        assert_eq!(g, vec![vec![0., 5., 5.], vec![0., 0., 20.]]);
+    }
 
     #[test]
     fn bilinear_align_corners_matches_pytorch_doc_example() {

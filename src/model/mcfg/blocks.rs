@@ -7,7 +7,8 @@ use candle_nn::VarBuilder;
 
 use crate::kernels::Act;
 use crate::model::layers::{
-    gelu_tanh, BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d, ConvTransposeSpec,
+    amax_keepdim, gelu_tanh, max_pool2d, BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d,
+    ConvTransposeSpec,
 };
 
 /// Conv + BatchNorm + GELU (tanh). Keys: `<name>.conv.*`, `<name>.bn.*`.
@@ -108,7 +109,7 @@ pub fn adaptive_max_pool2d(x: &Tensor, out_h: usize, out_w: usize) -> Result<Ten
     }
     if h % out_h == 0 && w % out_w == 0 {
         let k = (h / out_h, w / out_w);
-        return x.max_pool2d_with_stride(k, k);
+        return max_pool2d(x, k);
     }
     let rows = adaptive_max_1d(x, 2, out_h)?;
     adaptive_max_1d(&rows, 3, out_w)
@@ -129,10 +130,11 @@ fn adaptive_max_1d(x: &Tensor, dim: usize, out: usize) -> Result<Tensor> {
     Tensor::cat(&parts, dim)
 }
 
-/// Global average and max over the spatial axes: two `[N, C]` tensors.
+/// Global average and max over the spatial axes: two `[N, C]` tensors (the
+/// max with `amax`'s gradient: CFAM takes it over maps with tied maxima).
 pub fn global_avg_max(x: &Tensor) -> Result<(Tensor, Tensor)> {
     let flat = x.flatten_from(2)?;
-    Ok((flat.mean(D::Minus1)?, flat.max(D::Minus1)?))
+    Ok((flat.mean(D::Minus1)?, amax_keepdim(&flat, 2)?.squeeze(2)?))
 }
 
 #[cfg(test)]

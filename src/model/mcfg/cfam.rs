@@ -14,7 +14,8 @@ use candle_nn::VarBuilder;
 use super::blocks::{adaptive_max_pool2d, global_avg_max};
 use crate::kernels::{self, gates, Act, PrepCache};
 use crate::model::layers::{
-    cat_channels, forward_summed, gelu_tanh, resize_bilinear, Conv2d, ConvSpec, Linear,
+    amax_keepdim, cat_channels, forward_summed, gelu_tanh, resize_bilinear, Conv2d, ConvSpec,
+    Linear,
 };
 
 /// Widths of a CFAM.
@@ -139,7 +140,7 @@ impl Cfam {
                 candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
             gates::apply_gates(&s, &f, &spatial, &channel)?
         } else {
-            let pooled = cat_channels(&[&s.mean_keepdim(1)?, &s.max_keepdim(1)?])?;
+            let pooled = cat_channels(&[&s.mean_keepdim(1)?, &amax_keepdim(&s, 1)?])?;
             let spatial = candle_nn::ops::sigmoid(&self.spatial.forward(&pooled)?)?;
             // Paper 3.4: X_spatial = X_multi (x) W_spatial, the dilated sum gated.
             let fs = s.broadcast_mul(&spatial)?;
