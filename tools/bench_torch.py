@@ -160,16 +160,20 @@ def build_modules():
             return x4, x5
 
     class McfgNet(nn.Module):
-        def __init__(self, in_ch=4, variant="full"):
+        # The widths are McfgConfig's (src/model/mcfg/mod.rs); the defaults are
+        # the paper's, tools/train_torch.py --tiny-mcfg passes smaller ones.
+        def __init__(self, in_ch=4, variant="full", enc=(64, 128, 256), dec=(128, 64, 32),
+                     msfem_groups=4, cfam_reduced=16, cfam_fc_ratio=16):
             super().__init__()
-            e1, e2, e3 = 64, 128, 256
-            d1, d2, d3 = 128, 64, 32
+            e1, e2, e3 = enc
+            d1, d2, d3 = dec
             self.enc1 = CBG(in_ch, e1, 9, padding=4)
             self.enc2 = CBG(e1, e2, 4, stride=2, padding=1)
             self.enc3 = CBG(e2, e3, 4, stride=2, padding=1)
             self.res = ResBlock(e3)
-            self.msfem = Msfem(e3, 4) if variant in ("full", "ii") else None
-            self.cfam = Cfam((e1, e2, e3), 16, 16, (e2, e1)) if variant in ("full", "iii") else None
+            self.msfem = Msfem(e3, msfem_groups) if variant in ("full", "ii") else None
+            self.cfam = (Cfam((e1, e2, e3), cfam_reduced, cfam_fc_ratio, (e2, e1))
+                         if variant in ("full", "iii") else None)
             self.dec1 = TBG(e3, d1, 4, stride=2, padding=1)
             self.dec2 = TBG(d1 + e2, d2, 4, stride=2, padding=1)
             self.fuse3 = CBG(d2 + e1, d2, 1)

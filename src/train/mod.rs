@@ -20,6 +20,7 @@ pub mod augment_full;
 pub mod checkpoint;
 pub mod frames;
 pub mod init;
+pub mod parity;
 pub mod plot;
 pub mod preview;
 pub mod report;

@@ -26,6 +26,22 @@ pub struct Batch {
     pub distilled: Vec<bool>,
 }
 
+impl Batch {
+    /// `n` labelled frames with no teachers, inputs and maps still to be filled
+    /// in (parity batches and benchmarks: the paper's loss exactly).
+    pub fn labelled(n: usize) -> Self {
+        Batch {
+            n,
+            input: Vec::new(),
+            maps: Default::default(),
+            rects: vec![Vec::new(); n],
+            labelled: vec![true; n],
+            teachers: Vec::new(),
+            distilled: Vec::new(),
+        }
+    }
+}
+
 /// What one step's loss was made of.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StepLoss {
