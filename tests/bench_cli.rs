@@ -214,3 +214,44 @@ fn fused_layer_table_folds_batch_norm_into_the_conv_before_it() {
     assert!(fused.iter().all(|&g| g == 0.0), "{fused:?}");
     assert!(unfused.iter().all(|&g| g > 0.0), "{unfused:?}");
 }
+
+#[test]
+fn bench_train_reports_steps_and_peak_memory_per_batch() {
+    let o = graspd(&[
+        "bench",
+        "train",
+        "--model",
+        "grconvnet3",
+        "--channel-size",
+        "4",
+        "--size",
+        "32",
+        "--batch",
+        "1,2",
+        "--runs",
+        "2",
+        "--threads",
+        "1",
+        "--format",
+        "json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("stdout is JSON");
+    let rows = v.as_array().expect("one row per batch size");
+    assert_eq!(rows.len(), 2);
+    for (r, batch) in rows.iter().zip([1, 2]) {
+        assert_eq!(r["model"], "grconvnet3-ch4/rgbd");
+        assert_eq!(r["batch"], batch);
+        assert_eq!(r["threads"], 1);
+        assert_eq!(r["input_size"], 32);
+        let med = r["ms_per_step_median"].as_f64().unwrap();
+        let min = r["ms_per_step_min"].as_f64().unwrap();
+        let max = r["ms_per_step_max"].as_f64().unwrap();
+        assert!(min > 0.0 && min <= med && med <= max, "{r}");
+        assert!(r["ms_first_step"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["peak_rss_mib"].as_f64().unwrap() > 1.0, "{r}");
+    }
+    let bad = graspd(&["bench", "train", "--model", "ggcnn", "--batch", "0"]);
+    assert!(!bad.status.success());
+    assert!(stderr(&bad).contains("--batch"), "{}", stderr(&bad));
+}

@@ -39,6 +39,9 @@ Differences (b is the reference run):
            above 1e-3; with --init, the tensor-scale measure of the updates
            (final - initial), which no large initial weight can hide.
 
+    # training-step timings beside `graspd bench train` (tools/bench_train_vs_torch.sh)
+    python3 tools/train_torch.py --model mcfg-net --bench 4,16 --threads 2
+
 Needs: pip install torch safetensors numpy
 """
 
@@ -203,6 +206,59 @@ def train(args):
     save_file(sd, os.path.join(args.out, "weights.safetensors"))
 
 
+def bench(args):
+    """Training steps of the mirror as `graspd bench train` times graspd's: Adam,
+    smooth-L1 on the four maps, train mode, whole batch; random inputs in
+    [-1, 1) and random target maps (the step's cost does not depend on their
+    values), PyTorch's own initialisation. Prints a JSON list shaped like
+    `graspd bench train --format json`."""
+    import resource
+    import time
+
+    import torch
+    import torch.nn.functional as F
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    net, c = make_net(args)
+    net.train()
+    if args.channels_last:
+        net = net.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr, betas=(0.9, 0.999), eps=1e-8)
+    name = (f"mcfg-net/{args.variant}/{args.modality}" if args.model == "mcfg-net"
+            else f"grconvnet3-ch{args.channel_size}/{args.modality}")
+    out = []
+    for n in [int(b) for b in args.bench.split(",")]:
+        s = args.size
+        batches = []
+        for _ in range(2):
+            x = torch.rand(n, c, s, s) * 2 - 1
+            if args.channels_last:
+                x = x.contiguous(memory_format=torch.channels_last)
+            batches.append((x, [torch.rand(n, s, s) for _ in OUTPUTS]))
+        times = []
+        warm = max(1, args.warmup)
+        for i in range(warm + args.runs):
+            x, maps = batches[i % 2]
+            t = time.perf_counter()
+            opt.zero_grad(set_to_none=True)
+            terms = smooth_l1_terms(F, net(x), maps)
+            (terms[0] + terms[1] + terms[2] + terms[3]).backward()
+            opt.step()
+            times.append((time.perf_counter() - t) * 1e3)
+        timed = sorted(times[warm:])
+        k = len(timed)
+        median = timed[k // 2] if k % 2 else (timed[k // 2 - 1] + timed[k // 2]) / 2
+        out.append({"model": name + (" channels_last" if args.channels_last else ""),
+                    "batch": n, "threads": args.threads, "input_size": s,
+                    "ms_per_step_median": median, "ms_per_step_min": timed[0],
+                    "ms_per_step_max": timed[-1], "ms_first_step": times[0],
+                    # ru_maxrss is KiB on Linux.
+                    "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                    "implementation": f"torch {torch.__version__}"})
+    print(json.dumps(out, indent=2))
+
+
 def tensor_scale_diff(a, b):
     """max |a - b| / max |b| (b's scale; an all-zero b gives the absolute difference)."""
     scale = float(np.abs(b).max()) if b.size else 0.0
@@ -339,7 +395,15 @@ def main():
     ap.add_argument("--compare-grads", nargs=2, metavar=("A", "B"),
                     help="per-tensor differences of two gradient files and exit")
     ap.add_argument("--top", type=int, default=20, help="rows --compare-grads prints")
+    ap.add_argument("--bench", metavar="BATCHES",
+                    help="time training steps at these comma-separated batch sizes and exit")
+    ap.add_argument("--size", type=int, default=224, help="--bench: input side")
+    ap.add_argument("--runs", type=int, default=3, help="--bench: timed steps")
+    ap.add_argument("--warmup", type=int, default=1, help="--bench: untimed steps (>= 1)")
+    ap.add_argument("--channels-last", action="store_true", help="--bench: NHWC memory format")
     args = ap.parse_args()
+    if args.bench:
+        return bench(args)
     if args.compare_grads:
         return compare_grads(args)
     if args.grads:

@@ -2,11 +2,13 @@
 //! frame, GFLOP/s against the machine's sgemm peak measured in the same run),
 //! per-layer timings, and the non-network work around a 640x480 frame.
 //!
-//! `graspd bench forward` is the front end; `tools/bench_vs_peers.sh` runs it
+//! `graspd bench forward` is the front end (`graspd bench train` times a
+//! training step, [`train`]); `tools/bench_vs_peers.sh` runs it
 //! side by side with PyTorch and ONNX Runtime.
 
 pub mod frame;
 pub mod layers;
+pub mod train;
 
 use std::time::{Duration, Instant};
 

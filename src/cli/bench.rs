@@ -1,5 +1,6 @@
 //! `graspd bench forward`: forward timings per batch size, the sgemm peak of
 //! this machine, per-layer timings and the non-network costs of one frame.
+//! `graspd bench train`: ms per training step and peak RSS.
 
 use std::path::PathBuf;
 
@@ -17,6 +18,34 @@ pub enum BenchCommand {
     /// Eval forwards of one network: ms per frame (median/min/max) and GFLOP/s per
     /// batch size, with the sgemm peak and the non-network costs of a 640x480 frame.
     Forward(BenchForwardArgs),
+    /// Training steps of one network (train-mode forward, smooth-L1, backward,
+    /// Adam: the step `graspd train` takes): ms per step (median/min/max) per
+    /// batch size and the peak resident memory. Random weights and batches.
+    Train(BenchTrainArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchTrainArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Comma-separated batch sizes.
+    #[arg(long, default_value = "4,16")]
+    pub batch: String,
+    /// Timed steps per batch size.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Untimed steps before them (at least 1 is always run: its time is
+    /// reported apart as the first step's).
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    /// Network input side (same as --input-size).
+    #[arg(long)]
+    pub size: Option<usize>,
+    /// Dropout before the heads (default: the architecture's preset, as `graspd train`).
+    #[arg(long)]
+    pub dropout: Option<f32>,
+    #[arg(long, value_enum, default_value = "text")]
+    pub format: Format,
 }
 
 #[derive(Args, Debug)]
@@ -56,13 +85,14 @@ pub struct BenchForwardArgs {
 pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Forward(a) => forward(a),
+        BenchCommand::Train(a) => train(a),
     }
 }
 
-fn spec_of(a: &BenchForwardArgs) -> Result<ModelSpec> {
-    let mut spec = a.model.resolve()?.spec();
-    if let Some(s) = a.size {
-        if a.model.input_size.is_some_and(|i| i != s) {
+fn spec_of(model: &ModelArgs, size: Option<usize>) -> Result<ModelSpec> {
+    let mut spec = model.resolve()?.spec();
+    if let Some(s) = size {
+        if model.input_size.is_some_and(|i| i != s) {
             return Err(Error::invalid("--size and --input-size disagree"));
         }
         spec.input_size = s;
@@ -72,7 +102,7 @@ fn spec_of(a: &BenchForwardArgs) -> Result<ModelSpec> {
 }
 
 fn forward(a: BenchForwardArgs) -> Result<()> {
-    let spec = spec_of(&a)?;
+    let spec = spec_of(&a.model, a.size)?;
     let dev = Device::Cpu;
     if let Some(path) = &a.save_weights {
         let (varmap, _) = weights::build_random(&spec, &dev)?;
@@ -138,6 +168,66 @@ fn forward(a: BenchForwardArgs) -> Result<()> {
             serde_json::to_string_pretty(&report).expect("serialisable")
         ),
         Format::Text => print_text(&report, a.sgemm_size),
+    }
+    Ok(())
+}
+
+fn train(a: BenchTrainArgs) -> Result<()> {
+    let mut spec = spec_of(&a.model, a.size)?;
+    if let Some(p) = a.dropout {
+        spec.dropout = p;
+        spec.validate()?;
+    }
+    let batches = bench::parse_batches(&a.batch)?;
+    let plan = RunPlan {
+        warmup: a.warmup,
+        runs: a.runs,
+    };
+    let threads = super::threads();
+    eprintln!(
+        "bench train {} at {}x{}, batches {batches:?}, {threads} threads, {} warm-up + {} runs",
+        spec.id(),
+        spec.input_size,
+        spec.input_size,
+        a.warmup.max(1),
+        a.runs
+    );
+    let results = bench::train::bench_train(&spec, &batches, threads, plan, &Device::Cpu)?;
+    match a.format {
+        Format::Json => println!(
+            "{}",
+            serde_json::to_string_pretty(&results).expect("serialisable")
+        ),
+        Format::Text => {
+            println!(
+                "{:<28} {:>5} {:>7} {:>11} {:>10} {:>10} {:>11} {:>13}",
+                "model",
+                "batch",
+                "threads",
+                "ms/step med",
+                "min",
+                "max",
+                "first step",
+                "peak RSS MiB"
+            );
+            for x in &results {
+                let rss = x
+                    .peak_rss_mib
+                    .map(|m| format!("{m:.0}"))
+                    .unwrap_or("-".into());
+                println!(
+                    "{:<28} {:>5} {:>7} {:>11.1} {:>10.1} {:>10.1} {:>11.1} {:>13}",
+                    x.model,
+                    x.batch,
+                    x.threads,
+                    x.ms_per_step_median,
+                    x.ms_per_step_min,
+                    x.ms_per_step_max,
+                    x.ms_first_step,
+                    rss
+                );
+            }
+        }
     }
     Ok(())
 }
