@@ -94,22 +94,14 @@ enum Cmd {
     /// `tools/train_torch.py --grads` writes PyTorch's, `--compare-grads` compares).
     Grads {
         #[command(flatten)]
-        model: ModelArgs,
-        #[arg(long)]
-        init: PathBuf,
-        #[arg(long)]
-        batches: PathBuf,
+        start: Start,
         #[arg(long)]
         out: PathBuf,
     },
     /// N trainer steps from the initial weights on the fixed batches.
     Run {
         #[command(flatten)]
-        model: ModelArgs,
-        #[arg(long)]
-        init: PathBuf,
-        #[arg(long)]
-        batches: PathBuf,
+        start: Start,
         #[arg(long, default_value_t = 20)]
         steps: usize,
         /// Steps per LambdaLR epoch (1: the schedule advances every step).
@@ -124,6 +116,40 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// Where a parity run starts: the network, its initial weights, the batches.
+#[derive(Args)]
+struct Start {
+    #[command(flatten)]
+    model: ModelArgs,
+    #[arg(long)]
+    init: PathBuf,
+    #[arg(long)]
+    batches: PathBuf,
+}
+
+/// What [`Start::load`] builds.
+struct Loaded {
+    spec: ModelSpec,
+    varmap: candle_nn::VarMap,
+    net: Box<dyn graspd::model::GraspNet>,
+    batches: Vec<graspd::train::step::Batch>,
+}
+
+impl Start {
+    fn load(&self, dev: &Device) -> graspd::Result<Loaded> {
+        let spec = self.model.spec();
+        let (mut varmap, net) = parity::build_net(&spec, self.model.tiny_mcfg, dev)?;
+        parity::load_weights(&mut varmap, &self.init)?;
+        let batches = parity::load_batches(&self.batches, spec.in_channels(), spec.input_size)?;
+        Ok(Loaded {
+            spec,
+            varmap,
+            net,
+            batches,
+        })
+    }
 }
 
 fn main() -> graspd::Result<()> {
@@ -152,37 +178,29 @@ fn main() -> graspd::Result<()> {
             };
             parity::save_batches(&batches, spec.in_channels(), spec.input_size, &out)?;
         }
-        Cmd::Grads {
-            model,
-            init,
-            batches,
-            out,
-        } => {
-            let spec = model.spec();
-            let (mut varmap, net) = parity::build_net(&spec, model.tiny_mcfg, &dev)?;
-            parity::load_weights(&mut varmap, &init)?;
-            let batches = parity::load_batches(&batches, spec.in_channels(), spec.input_size)?;
-            let grads = parity::gradients(net.as_ref(), &varmap, &spec, &batches[0], &dev)?;
+        Cmd::Grads { start, out } => {
+            let l = start.load(&dev)?;
+            let grads = parity::gradients(l.net.as_ref(), &l.varmap, &l.spec, &l.batches[0], &dev)?;
             candle_core::safetensors::save(&grads, &out)?;
         }
         Cmd::Run {
-            model,
-            init,
-            batches,
+            start,
             steps,
             steps_per_epoch,
             lr,
             freeze,
             out,
         } => {
-            let spec = model.spec();
             let frozen = match freeze {
                 Some(p) => parity::read_log(&p)?.frozen,
                 None => Vec::new(),
             };
-            let (mut varmap, net) = parity::build_net(&spec, model.tiny_mcfg, &dev)?;
-            parity::load_weights(&mut varmap, &init)?;
-            let batches = parity::load_batches(&batches, spec.in_channels(), spec.input_size)?;
+            let Loaded {
+                spec,
+                varmap,
+                net,
+                batches,
+            } = start.load(&dev)?;
             let cfg = ParityConfig {
                 schedule: Schedule::paper(lr),
                 steps,
@@ -201,7 +219,7 @@ fn main() -> graspd::Result<()> {
                 model: format!(
                     "{}{}",
                     spec.id(),
-                    if model.tiny_mcfg { " (tiny)" } else { "" }
+                    if start.model.tiny_mcfg { " (tiny)" } else { "" }
                 ),
                 steps_per_epoch,
                 steps: records,
