@@ -152,6 +152,15 @@ fn cases(tiff: &[u8]) -> Vec<Case> {
     image::RgbImage::from_pixel(64, 48, image::Rgb([9, 9, 9]))
         .write_to(&mut jpeg, image::ImageFormat::Jpeg)
         .unwrap();
+    let two_page_tiff = {
+        use tiff::encoder::{colortype::Gray32Float, TiffEncoder};
+        let mut out = std::io::Cursor::new(Vec::new());
+        let mut enc = TiffEncoder::new(&mut out).unwrap();
+        for v in [0.8f32, 0.9] {
+            enc.write_image::<Gray32Float>(W as u32, H as u32, &vec![v; W * H]).unwrap();
+        }
+        out.into_inner()
+    };
     let mut corrupt = png16[..8].to_vec();
     corrupt.extend_from_slice(b"this is not a chunk stream at all");
     let c = |name, depth: Option<Img>, status, needle| Case { name, depth, status, needle, ..Case::default() };
@@ -165,6 +174,9 @@ fn cases(tiff: &[u8]) -> Vec<Case> {
         c("RGBA depth PNG", d(auto(rgba)), 400, "colour type"),
         c("JPEG depth", d(auto(jpeg.into_inner())), 400, "JPEG cannot carry depth"),
         Case { rgb: d(auto(small_rgb)), ..c("RGB/depth size mismatch", good(), 400, "they must match") },
+        Case { rgb: d(auto(png16.clone())), ..c("16-bit grey PNG as RGB", good(), 400, "16-bit greyscale, which is a depth image") },
+        c("multi-page TIFF depth", d(auto(two_page_tiff)), 400, "more than one page"),
+        c("declared size not the decoded one", d(raw("auto", 320, 240, tiff.to_vec())), 400, "declared 320x240 but decodes to 640x480"),
         c("all-NaN depth", d(raw("raw_f32", W as u32, H as u32, f32s(W * H, f32::NAN))), 400, "no valid pixel"),
         c("all-inf depth", d(raw("raw_f32", W as u32, H as u32, f32s(W * H, f32::INFINITY))), 400, "no valid pixel"),
         c("all-zero depth", d(raw("raw_u16", W as u32, H as u32, vec![0; W * H * 2])), 400, "no valid pixel"),

@@ -50,10 +50,10 @@ fn depth_path(shared: &Path, n: u32) -> PathBuf {
 
 fn request(shared: &Path, n: u32) -> DetectInput {
     DetectInput {
-        depth: Some(ImageInput {
-            bytes: std::fs::read(depth_path(shared, n)).unwrap(),
-            encoding: ImageEncoding::Auto,
-        }),
+        depth: Some(ImageInput::new(
+            std::fs::read(depth_path(shared, n)).unwrap(),
+            ImageEncoding::Auto,
+        )),
         top_k: 5,
         request_id: Some(format!("frame-{n}")),
         ..DetectInput::default()
@@ -134,7 +134,7 @@ async fn bad_requests_get_precise_errors() {
         f(&mut r);
         r
     };
-    let depth = |bytes: Vec<u8>, encoding| Some(ImageInput { bytes, encoding });
+    let depth = |bytes: Vec<u8>, encoding| Some(ImageInput::new(bytes, encoding));
     let cases: Vec<(&str, DetectInput, &str)> = vec![
         (
             "unknown camera",
@@ -280,10 +280,7 @@ async fn bad_requests_get_precise_errors() {
     cases.push((
         "rgb and depth sizes differ",
         with(&|r| {
-            r.rgb = Some(ImageInput {
-                bytes: png.clone(),
-                encoding: ImageEncoding::Png,
-            });
+            r.rgb = Some(ImageInput::new(png.clone(), ImageEncoding::Png));
             r.depth = small();
         }),
         "invalid_input",

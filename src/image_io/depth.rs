@@ -108,6 +108,15 @@ fn decode_tiff(bytes: &[u8], depth_scale: f32) -> Result<Map2> {
     const WHAT: &str = "TIFF depth";
     let err = |e: tiff::TiffError| Error::decode(WHAT, e);
     let mut dec = Decoder::new(Cursor::new(bytes)).map_err(err)?;
+    // A stack (frames of a recording, depth beside confidence) would otherwise
+    // be served from its first page without a word.
+    if dec.more_images() {
+        return Err(Error::decode(
+            WHAT,
+            "this TIFF has more than one page (image directory); send one depth \
+             image per frame as a single-page TIFF",
+        ));
+    }
     let (w, h) = dec.dimensions().map_err(err)?;
     let (w, h) = (w as usize, h as usize);
     match dec.colortype().map_err(err)? {

@@ -128,6 +128,15 @@ pub fn decode_rgb(bytes: &[u8], encoding: RgbEncoding) -> Result<RgbImage> {
     let what = format!("{format:?} RGB image");
     let img =
         image::load_from_memory_with_format(bytes, format).map_err(|e| Error::decode(&what, e))?;
+    if matches!(img.color(), image::ColorType::L16 | image::ColorType::La16) {
+        // 16-bit grey is how depth cameras' PNGs come; converting it to colour
+        // would feed the network a depth map as RGB.
+        return Err(Error::decode(
+            &what,
+            "this PNG is 16-bit greyscale, which is a depth image: send it as the \
+             depth image, and an 8-bit colour image as RGB",
+        ));
+    }
     let rgb = img.into_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     RgbImage::new(w, h, rgb.into_raw()).map_err(|e| Error::decode(&what, e))

@@ -61,6 +61,50 @@ fn eight_bit_png_is_not_depth() {
 }
 
 #[test]
+fn sixteen_bit_grey_png_is_refused_as_colour() {
+    // A depth camera's PNG sent in the RGB field: refused, not greyed into colour.
+    let depth_png = png16(3, 2, vec![0, 1000, 1234, 65535, 500, 2]);
+    for enc in [RgbEncoding::Auto, RgbEncoding::Png] {
+        let err = decode_rgb(&depth_png, enc).unwrap_err();
+        assert!(matches!(err, Error::Decode { .. }));
+        let msg = err.to_string();
+        assert!(
+            msg.contains("16-bit greyscale") && msg.contains("depth image"),
+            "{msg}"
+        );
+    }
+    let la16 = DynamicImage::ImageLumaA16(ImageBuffer::from_raw(1, 1, vec![9, 65535]).unwrap());
+    assert!(decode_rgb(&encode(la16, ImageFormat::Png), RgbEncoding::Auto).is_err());
+    // 16-bit colour is still colour.
+    let rgb16 =
+        DynamicImage::ImageRgb16(ImageBuffer::from_raw(1, 1, vec![0, 32896, 65535]).unwrap());
+    let img = decode_rgb(&encode(rgb16, ImageFormat::Png), RgbEncoding::Auto).unwrap();
+    assert_eq!(img.data, [0, 128, 255]);
+}
+
+#[test]
+fn multi_page_tiff_is_refused() {
+    let mut out = Cursor::new(Vec::new());
+    let mut enc = TiffEncoder::new(&mut out).unwrap();
+    enc.write_image::<colortype::Gray32Float>(2, 1, &[0.5, 0.6])
+        .unwrap();
+    enc.write_image::<colortype::Gray32Float>(2, 1, &[0.7, 0.8])
+        .unwrap();
+    let two_pages = out.into_inner();
+    for e in [DepthEncoding::Auto, DepthEncoding::TiffF32] {
+        let msg = decode_depth(&two_pages, e, 0.001).unwrap_err().to_string();
+        assert!(msg.contains("more than one page"), "{msg}");
+    }
+    let one_page = tiff_f32(2, 1, &[0.5, 0.6], Compression::Uncompressed);
+    assert_eq!(
+        decode_depth(&one_page, DepthEncoding::Auto, 0.001)
+            .unwrap()
+            .data,
+        [0.5, 0.6]
+    );
+}
+
+#[test]
 fn float_tiff_plain_lzw_deflate() {
     let (w, h) = (37u32, 23u32);
     let mut data: Vec<f32> = (0..w * h).map(|i| 0.4 + i as f32 * 1e-4).collect();

@@ -34,10 +34,8 @@ fn image(img: Option<pb::Image>) -> Result<Option<ImageInput>, ServiceError> {
         return Ok(None);
     }
     let encoding = encoding(&img)?;
-    Ok(Some(ImageInput {
-        bytes: img.data,
-        encoding,
-    }))
+    let (w, h) = (img.width as usize, img.height as usize);
+    Ok(Some(ImageInput::with_declared(img.data, encoding, w, h)))
 }
 
 fn opt(s: String) -> Option<String> {

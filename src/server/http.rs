@@ -182,20 +182,24 @@ fn parse_encoding(name: Option<&str>, w: usize, h: usize) -> Result<ImageEncodin
 }
 
 fn json_image(what: &str, img: Option<JsonImage>) -> Result<Option<ImageInput>, ServiceError> {
-    let (data, encoding) = match img {
+    let (data, encoding, (w, h)) = match img {
         None => return Ok(None),
-        Some(JsonImage::Base64(d)) => (d, ImageEncoding::Auto),
+        Some(JsonImage::Base64(d)) => (d, ImageEncoding::Auto, (0, 0)),
         Some(JsonImage::Full {
             data,
             encoding,
             width,
             height,
-        }) => (data, parse_encoding(encoding.as_deref(), width, height)?),
+        }) => (
+            data,
+            parse_encoding(encoding.as_deref(), width, height)?,
+            (width, height),
+        ),
     };
     let bytes = base64::engine::general_purpose::STANDARD
         .decode(data.as_bytes())
         .map_err(|e| ServiceError::invalid(format!("{what}: not base64: {e}")))?;
-    Ok(Some(ImageInput { bytes, encoding }))
+    Ok(Some(ImageInput::with_declared(bytes, encoding, w, h)))
 }
 
 fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
@@ -248,10 +252,7 @@ async fn from_multipart(req: Request) -> Result<DetectInput, ServiceError> {
         };
         match name.as_str() {
             "rgb" | "depth" => {
-                let img = ImageInput {
-                    bytes: data.to_vec(),
-                    encoding: ImageEncoding::Auto,
-                };
+                let img = ImageInput::new(data.to_vec(), ImageEncoding::Auto);
                 if name == "rgb" {
                     input.rgb = Some(img);
                 } else {

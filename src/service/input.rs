@@ -80,6 +80,49 @@ impl ImageEncoding {
 pub struct ImageInput {
     pub bytes: Vec<u8>,
     pub encoding: ImageEncoding,
+    /// Width and height the client declared for an encoded (PNG, JPEG, TIFF)
+    /// image, which must then be its decoded size; `None` takes the file's
+    /// (raw buffers carry theirs in the encoding).
+    pub declared_size: Option<(usize, usize)>,
+}
+
+impl ImageInput {
+    /// An image whose size comes from its bytes (or its raw encoding).
+    pub fn new(bytes: Vec<u8>, encoding: ImageEncoding) -> Self {
+        ImageInput {
+            bytes,
+            encoding,
+            declared_size: None,
+        }
+    }
+
+    /// The transports' `width`/`height` fields: for raw encodings they are
+    /// already in `encoding`; for encoded images 0 x 0 means "the file's size"
+    /// and anything else is a size the decoded image must have.
+    pub fn with_declared(bytes: Vec<u8>, encoding: ImageEncoding, w: usize, h: usize) -> Self {
+        let declared = encoding.raw_dims().is_none() && (w, h) != (0, 0);
+        ImageInput {
+            declared_size: declared.then_some((w, h)),
+            ..ImageInput::new(bytes, encoding)
+        }
+    }
+}
+
+/// Refuses an encoded image whose decoded size is not the declared one: the
+/// client meant another image, or another camera mode.
+fn check_declared(
+    what: &str,
+    declared: Option<(usize, usize)>,
+    got: (usize, usize),
+) -> Result<(), ServiceError> {
+    match declared {
+        Some((w, h)) if (w, h) != got => Err(ServiceError::invalid(format!(
+            "the {what} image was declared {w}x{h} but decodes to {}x{}; \
+             set width and height to 0 to take the file's size",
+            got.0, got.1
+        ))),
+        _ => Ok(()),
+    }
 }
 
 /// Region of interest in original pixels.
@@ -134,11 +177,17 @@ pub(crate) fn decode(
     camera: Option<&CameraProfile>,
 ) -> Result<Frame, ServiceError> {
     let rgb = rgb
-        .map(|i| decode_rgb(&i.bytes, i.encoding.rgb()?).map_err(ServiceError::from))
+        .map(|i| {
+            let img = decode_rgb(&i.bytes, i.encoding.rgb()?)?;
+            check_declared("RGB", i.declared_size, (img.width, img.height))?;
+            Ok::<_, ServiceError>(img)
+        })
         .transpose()?;
     let depth = depth
         .map(|i| {
-            decode_depth(&i.bytes, i.encoding.depth()?, depth_scale).map_err(ServiceError::from)
+            let map = decode_depth(&i.bytes, i.encoding.depth()?, depth_scale)?;
+            check_declared("depth", i.declared_size, (map.width, map.height))?;
+            Ok::<_, ServiceError>(map)
         })
         .transpose()?;
     let frame = Frame::new(rgb, depth)?;
