@@ -106,6 +106,22 @@ async fn overload_is_refused_at_once_on_both_transports_and_every_request_answer
     );
     assert_eq!(requests_total(&text, "code=\"429\""), 4.0, "{text}");
     assert_eq!(requests_total(&text, "method=\"Detect\",code=\"Ok\""), 2.0);
+    // The rejections' latency is a series of its own, apart from the answers'.
+    let latency = "graspd_request_duration_seconds_count";
+    for (labels, n) in [
+        (
+            "protocol=\"grpc\",method=\"Detect\",code=\"ResourceExhausted\"",
+            4.0,
+        ),
+        ("protocol=\"http\",method=\"/v1/detect\",code=\"429\"", 4.0),
+        ("protocol=\"grpc\",method=\"Detect\",code=\"Ok\"", 2.0),
+    ] {
+        assert_eq!(
+            metric(&text, &format!("{latency}{{{labels}}}")),
+            n,
+            "{text}"
+        );
+    }
     assert_eq!(metric(&text, "graspd_inferences_total"), 2.0);
     // Overload passed: the same request now succeeds.
     let mut c = client.clone();

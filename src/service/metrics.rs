@@ -90,9 +90,10 @@ impl Metrics {
             ),
             (
                 "graspd_request_duration_seconds",
-                "Request latency from arrival to answer.",
+                "Request latency from arrival to answer, by protocol, method and status code \
+                 (so rejections' latency shows apart from answers').",
                 Histogram,
-                &["protocol", "method"],
+                &["protocol", "method", "code"],
                 LATENCY_BUCKETS,
             ),
             (
@@ -244,7 +245,7 @@ impl Metrics {
         self.inc_counter("graspd_requests_total", &[protocol, method, code], 1.0);
         self.observe(
             "graspd_request_duration_seconds",
-            &[protocol, method],
+            &[protocol, method, code],
             seconds,
         );
     }
