@@ -8,7 +8,7 @@ use std::time::Instant;
 use candle_core::Device;
 use serde::Serialize;
 
-use super::{ms, summarize, RunPlan};
+use super::{ms, summarize, time_ms, RunPlan};
 use crate::error::{Error, Result};
 use crate::model::weights::build_random;
 use crate::model::ModelSpec;
@@ -60,13 +60,19 @@ pub fn bench_train(
         // Distinct batches in turn, as an epoch feeds them; two are enough to
         // keep any cache of the inputs honest.
         let data = synthetic_batches(spec, n, 2, 17 + n as u64);
-        let mut times = Vec::with_capacity(plan.warmup.max(1) + plan.runs);
-        for i in 0..plan.warmup.max(1) + plan.runs {
-            let t = Instant::now();
-            train_step(net.as_ref(), &mut adam, &data[i % 2], spec, n, device)?;
-            times.push(ms(t.elapsed()));
-        }
-        let (median, min, max) = summarize(&times[plan.warmup.max(1)..]);
+        let mut i = 0;
+        let mut step = || {
+            i += 1;
+            train_step(net.as_ref(), &mut adam, &data[i % 2], spec, n, device).map(|_| ())
+        };
+        let t = Instant::now();
+        step()?;
+        let first = ms(t.elapsed());
+        let rest = RunPlan {
+            warmup: plan.warmup.saturating_sub(1),
+            runs: plan.runs,
+        };
+        let (median, min, max) = summarize(&time_ms(rest, &mut step)?);
         out.push(TrainBenchResult {
             model: spec.id(),
             batch: n,
@@ -75,7 +81,7 @@ pub fn bench_train(
             ms_per_step_median: median,
             ms_per_step_min: min,
             ms_per_step_max: max,
-            ms_first_step: times[0],
+            ms_first_step: first,
             peak_rss_mib: peak_rss_mib(),
         });
     }
