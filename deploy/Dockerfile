@@ -24,9 +24,12 @@ COPY --from=builder /out/graspd /usr/local/bin/graspd
 COPY config/graspd.toml /etc/graspd/graspd.toml
 # Camera profiles live in a writable directory: the camera API persists edits there.
 COPY --chown=graspd:graspd config/cameras/ /var/lib/graspd/cameras/
-# The shipped config binds loopback; in a container both ports must face out.
+# The shipped config binds loopback; in a container both ports must face out,
+# which graspd refuses without TLS or tokens unless told the network is trusted
+# (docs/security.md: set GRASPD_SECURITY_TLS_CERT/_TLS_KEY/_TOKENS_FILE instead).
 ENV GRASPD_SERVER_HTTP_ADDR=0.0.0.0:8080 \
     GRASPD_SERVER_GRPC_ADDR=0.0.0.0:50051 \
+    GRASPD_SECURITY_INSECURE=true \
     GRASPD_CAMERAS_DIR=/var/lib/graspd/cameras \
     GRASPD_LOGGING_FORMAT=json
 # Numeric, so Kubernetes runAsNonRoot can verify it without /etc/passwd.

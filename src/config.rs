@@ -18,7 +18,9 @@ use crate::model::spec::{Arch, McfgVariant, Modality, ModelSpec};
 use crate::service::EngineConfig;
 
 mod env;
+mod security;
 pub use env::KEYS;
+pub use security::SecurityConfig;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -29,6 +31,7 @@ pub struct Config {
     pub limits: LimitsConfig,
     pub cameras: CamerasConfig,
     pub logging: LoggingConfig,
+    pub security: SecurityConfig,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -242,6 +245,8 @@ pub struct Overrides {
     pub cameras_dir: Option<PathBuf>,
     pub log_level: Option<String>,
     pub log_format: Option<LogFormat>,
+    /// `--insecure`: allow a non-loopback bind without TLS or tokens.
+    pub insecure: bool,
 }
 
 pub const ENV_PREFIX: &str = "GRASPD_";
@@ -313,6 +318,7 @@ impl Config {
         set(&mut self.cameras.dir, &o.cameras_dir);
         set(&mut self.logging.level, &o.log_level);
         set(&mut self.logging.format, &o.log_format);
+        self.security.insecure |= o.insecure;
         let m = &mut self.model;
         for (dst, src) in [
             (&mut m.input_size, o.input_size),
@@ -413,6 +419,7 @@ impl Config {
                 s.http_addr
             ));
         }
+        bad.extend(self.security.problems([s.http_addr, s.grpc_addr]));
         if let Err(e) = self.model.spec() {
             bad.push(config_reason(e));
         }

@@ -24,6 +24,7 @@ pub mod preprocess;
 pub mod proto;
 pub mod render;
 pub mod rng;
+pub mod security;
 pub mod server;
 pub mod service;
 pub mod shared;

@@ -389,3 +389,51 @@ fn detect_without_weights_uses_the_embedded_default_model() {
     assert!(err.contains("--weights is required for ggcnn2"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn token_prints_a_secret_once_and_appends_only_its_hash() {
+    let dir = std::env::temp_dir().join(format!("graspd-cli-token-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("tokens");
+    let f = s(&file);
+    let out = graspd(&[
+        "token",
+        "--name",
+        "cell-3",
+        "--scope",
+        "detect+admin",
+        "--append",
+        &f,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let token = String::from_utf8(out.stdout).unwrap().trim().to_string();
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(!text.contains(&token), "the secret itself is never stored");
+    let hash = graspd::security::auth::token_hash_hex(&token);
+    assert_eq!(text, format!("cell-3 detect+admin {hash}\n"));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&file).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
+    }
+    // A second token of the same name, or an unknown scope, is refused and changes nothing.
+    for args in [
+        [
+            "token", "--name", "cell-3", "--scope", "detect", "--append", &f,
+        ],
+        [
+            "token", "--name", "cell-4", "--scope", "root", "--append", &f,
+        ],
+    ] {
+        let out = graspd(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(out.stdout.is_empty(), "no token printed for a refused call");
+    }
+    assert_eq!(std::fs::read_to_string(&file).unwrap().lines().count(), 1);
+}

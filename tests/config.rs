@@ -57,6 +57,7 @@ fn layers_apply_in_order_defaults_file_env_flags() {
         ("GRASPD_SERVER_GRPC_ADDR", "0.0.0.0:6000"),
         ("GRASPD_SERVER_HTTP_ADDR", "0.0.0.0:9100"),
         ("GRASPD_MODEL_ARCH", "grconvnet3"),
+        ("GRASPD_SECURITY_INSECURE", "true"),
         ("GRASPD_SHARED", "/work/shared"),
         ("PATH", "/usr/bin"),
     ]);
@@ -137,6 +138,51 @@ fn validation_names_each_bad_key_with_its_range() {
         ok.batching.engine_config().max_wait,
         Duration::from_micros(500)
     );
+}
+
+#[test]
+fn a_non_loopback_bind_needs_tls_or_tokens_or_insecure() {
+    let open = env(&[("GRASPD_SERVER_HTTP_ADDR", "0.0.0.0:8080")]);
+    let e = message(Config::load_from(None, open.clone(), &Overrides::default()));
+    assert!(
+        e.contains("0.0.0.0:8080 is not a loopback address") && e.contains("security.insecure"),
+        "{e}"
+    );
+    let flags = Overrides {
+        insecure: true,
+        ..Default::default()
+    };
+    Config::load_from(None, open.clone(), &flags).unwrap();
+    let tokens = scratch("tokens", "robot detect 00\n");
+    let mut with_tokens = open.clone();
+    with_tokens.push((
+        "GRASPD_SECURITY_TOKENS_FILE".into(),
+        tokens.display().to_string(),
+    ));
+    Config::load_from(None, with_tokens, &Overrides::default()).unwrap();
+    // Half a TLS pair, mTLS without TLS, a missing file: each named.
+    let e = message(Config::load_from(
+        None,
+        env(&[
+            ("GRASPD_SECURITY_TLS_CERT", "/nonexistent/server.crt"),
+            ("GRASPD_SECURITY_RATE_LIMIT_BURST", "3"),
+        ]),
+        &Overrides::default(),
+    ));
+    for needle in [
+        "security.tls_cert is set without security.tls_key",
+        "security.tls_cert: /nonexistent/server.crt is not a readable file",
+        "security.rate_limit_burst is set but rate_limit_per_s is 0",
+    ] {
+        assert!(e.contains(needle), "{needle}: {e}");
+    }
+    let ca = scratch("ca.crt", "x");
+    let e = message(Config::load_from(
+        None,
+        env(&[("GRASPD_SECURITY_CLIENT_CA", ca.to_str().unwrap())]),
+        &Overrides::default(),
+    ));
+    assert!(e.contains("security.client_ca (mTLS) needs"), "{e}");
 }
 
 #[test]
@@ -243,6 +289,17 @@ fn every_key_is_settable_from_the_environment_and_round_trips() {
     full.cameras.dir = "cams".into();
     full.logging.level = "debug".into();
     full.logging.format = LogFormat::Json;
+    // Any existing files do: validation checks that they are readable.
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    full.security.tls_cert = Some(manifest.join("Cargo.toml"));
+    full.security.tls_key = Some(manifest.join("Cargo.lock"));
+    full.security.client_ca = Some(manifest.join("README.md"));
+    full.security.tokens_file = Some(manifest.join("build.rs"));
+    full.security.tokens = "robot-1 detect 00".into();
+    full.security.rate_limit_per_s = 2.5;
+    full.security.rate_limit_burst = 7;
+    full.security.insecure = true;
+    full.security.reload_poll_ms = 500;
     full.validate().unwrap();
     let text = full.to_toml();
     assert_eq!(Config::from_toml_str(&text).unwrap(), full);

@@ -38,6 +38,13 @@ data:
     [cameras]
     dir = "/var/lib/graspd/cameras"
 
+    [security]
+    # Binding 0.0.0.0 needs TLS, tokens or this: inside the cluster the Service
+    # is reached only through the mesh / NetworkPolicy. For a cell network, mount
+    # a Secret and set tls_cert, tls_key (client_ca) and tokens_file instead
+    # (docs/security.md).
+    insecure = true
+
     [logging]
     level = "info"
     format = "json"

@@ -12,6 +12,7 @@ mod model_args;
 mod model_info;
 mod serve;
 mod synth;
+mod token;
 mod train;
 
 use std::process::ExitCode;
@@ -56,6 +57,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Write synthetic Cornell-format RGB-D tabletop scenes with ground-truth grasps.
     Synth(synth::SynthArgs),
+    /// A new bearer token for security.tokens_file (printed once; only its hash is stored).
+    Token(token::TokenArgs),
     /// Time network forwards, per-layer costs and the work around them.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -90,6 +93,7 @@ pub fn main() -> ExitCode {
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Token(a) => token::run(a),
         Command::Bench(c) => bench::run(c),
     };
     match result {

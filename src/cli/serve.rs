@@ -33,6 +33,10 @@ pub struct ServeArgs {
     /// Log line format: text or json.
     #[arg(long)]
     pub log_format: Option<String>,
+    /// Allow binding a non-loopback address without TLS or tokens
+    /// (security.insecure): only where the network itself is trusted.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 impl ServeArgs {
@@ -51,6 +55,7 @@ impl ServeArgs {
             cameras_dir: self.cameras.clone(),
             log_level: self.log_level.clone(),
             log_format: self.log_format.as_deref().map(str::parse).transpose()?,
+            insecure: self.insecure,
         })
     }
 }

@@ -70,6 +70,7 @@ env_from_str!(
     f64,
     String,
     PathBuf,
+    bool,
     Arch,
     McfgVariant,
     Modality,
@@ -94,8 +95,8 @@ impl<T: EnvValue> EnvValue for Option<T> {
     }
 }
 
-const SECTIONS: [&str; 6] = [
-    "server", "model", "batching", "limits", "cameras", "logging",
+const SECTIONS: [&str; 7] = [
+    "server", "model", "batching", "limits", "cameras", "logging", "security",
 ];
 
 macro_rules! config_keys {
@@ -145,4 +146,13 @@ config_keys!(
     cameras.dir,
     logging.level,
     logging.format,
+    security.tls_cert,
+    security.tls_key,
+    security.client_ca,
+    security.tokens_file,
+    security.tokens,
+    security.rate_limit_per_s,
+    security.rate_limit_burst,
+    security.insecure,
+    security.reload_poll_ms,
 );

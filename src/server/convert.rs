@@ -62,6 +62,7 @@ pub fn detect_input(
         }),
         request_id: opt(r.request_id),
         client_id: opt(r.client_id),
+        principal: None,
         deadline,
         protocol: "grpc",
     })

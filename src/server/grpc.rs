@@ -12,6 +12,7 @@ use super::convert::{camera_from_proto, camera_to_proto, detect_input, detect_re
 use super::AppState;
 use crate::proto::v1 as pb;
 use crate::proto::v1::grasp_detector_server::GraspDetector;
+use crate::security::{Access, Scope};
 use crate::service::{DetectService, ServiceError};
 
 pub struct Grpc {
@@ -83,9 +84,19 @@ async fn one(
     svc: &DetectService,
     req: pb::DetectRequest,
     deadline: Option<Instant>,
+    principal: Option<&str>,
 ) -> Result<pb::DetectResponse, ServiceError> {
-    let input = detect_input(req, deadline)?;
+    let mut input = detect_input(req, deadline)?;
+    input.principal = principal.map(str::to_owned);
     Ok(detect_response(&svc.detect(input).await?))
+}
+
+/// What the authentication layer decided for this call (open when it is not installed).
+fn access_of<T>(r: &Request<T>) -> Access {
+    r.extensions()
+        .get::<Access>()
+        .cloned()
+        .unwrap_or(Access::Open)
 }
 
 #[tonic::async_trait]
@@ -96,8 +107,17 @@ impl GraspDetector for Grpc {
     ) -> Result<Response<pb::DetectResponse>, Status> {
         let t0 = Instant::now();
         let deadline = deadline_of(&r, t0);
+        let access = access_of(&r);
         let res = match self.gate() {
-            Ok(()) => one(&self.state.svc, r.into_inner(), deadline).await,
+            Ok(()) => {
+                one(
+                    &self.state.svc,
+                    r.into_inner(),
+                    deadline,
+                    access.principal(),
+                )
+                .await
+            }
             Err(e) => Err(e),
         };
         self.finish("Detect", t0, res).map(Response::new)
@@ -110,6 +130,7 @@ impl GraspDetector for Grpc {
         r: Request<Streaming<pb::DetectRequest>>,
     ) -> Result<Response<DetectStream>, Status> {
         self.gate().map_err(|e| Status::from(&e))?;
+        let access = access_of(&r);
         let mut incoming = r.into_inner();
         // The first frame decides the mode, so it is read before answering.
         let first = match incoming.next().await {
@@ -164,10 +185,12 @@ impl GraspDetector for Grpc {
                     },
                 };
                 let t0 = Instant::now();
-                let res = one(&state.svc, req, None).await.map(|mut r| {
-                    r.stale_frames_dropped = dropped;
-                    r
-                });
+                let res = one(&state.svc, req, None, access.principal())
+                    .await
+                    .map(|mut r| {
+                        r.stale_frames_dropped = dropped;
+                        r
+                    });
                 let code = match &res {
                     Ok(_) => tonic::Code::Ok,
                     Err(e) => e.grpc_code(),
@@ -259,11 +282,23 @@ impl GraspDetector for Grpc {
 
     async fn get_model(
         &self,
-        _: Request<pb::GetModelRequest>,
+        r: Request<pb::GetModelRequest>,
     ) -> Result<Response<pb::ModelInfo>, Status> {
         let t0 = Instant::now();
-        let info = model_info(&self.state);
+        let mut info = model_info(&self.state);
+        if !access_of(&r).allows(Scope::Admin) {
+            info = redacted(info);
+        }
         self.finish("GetModel", t0, Ok(info)).map(Response::new)
+    }
+}
+
+/// The model info a token without the `admin` scope sees: the id and readiness.
+pub(crate) fn redacted(i: pb::ModelInfo) -> pb::ModelInfo {
+    pb::ModelInfo {
+        id: i.id,
+        ready: i.ready,
+        ..Default::default()
     }
 }
 

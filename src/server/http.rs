@@ -6,6 +6,7 @@ use axum::extract::{DefaultBodyLimit, FromRequest, Path, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use axum::Extension;
 use axum::Router;
 use base64::Engine as _;
 use serde::Deserialize;
@@ -14,6 +15,7 @@ use tokio::time::{Duration, Instant};
 use super::AppState;
 use crate::geometry::CameraProfile;
 use crate::render;
+use crate::security::{Access, Scope};
 use crate::service::{DetectInput, ImageEncoding, ImageInput, Roi, ServiceError};
 
 pub(crate) fn router(state: AppState) -> Router {
@@ -220,6 +222,7 @@ fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
         }),
         request_id: j.request_id,
         client_id: j.client_id,
+        principal: None,
         deadline: None,
         protocol: "http",
     })
@@ -285,6 +288,10 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
         .unwrap_or("")
         .to_ascii_lowercase();
     let deadline = deadline(req.headers(), t0)?;
+    let principal = req
+        .extensions()
+        .get::<Access>()
+        .and_then(|a| a.principal().map(str::to_owned));
     let wants_png = req
         .headers()
         .get_all(header::ACCEPT)
@@ -309,6 +316,7 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
         from_multipart(Request::from_parts(parts, Body::from(bytes))).await?
     };
     input.deadline = deadline;
+    input.principal = principal;
     let outcome = s.svc.detect(input).await?;
     if wants_png {
         return drawn_png(&outcome).await;
@@ -420,8 +428,12 @@ async fn delete_camera(State(s): State<AppState>, Path(id): Path<String>) -> Res
     finish(&s, "/v1/cameras/{id}", t0, r)
 }
 
-async fn model(State(s): State<AppState>) -> Response {
+async fn model(State(s): State<AppState>, access: Option<Extension<Access>>) -> Response {
     let i = super::grpc::model_info(&s);
+    if !access.is_none_or(|Extension(a)| a.allows(Scope::Admin)) {
+        let body = serde_json::json!({ "id": i.id, "ready": i.ready });
+        return json_response(StatusCode::OK, &body);
+    }
     let body = serde_json::json!({
         "id": i.id, "arch": i.arch, "variant": i.variant, "modality": i.modality,
         "input_size": i.input_size, "in_channels": i.in_channels, "weights": i.weights,

@@ -16,6 +16,7 @@ use std::sync::Arc;
 use candle_core::Device;
 use tokio::net::TcpListener;
 use tokio::time::Duration;
+use tokio_stream::StreamExt;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -23,6 +24,9 @@ use crate::model::weights::WeightsSource;
 use crate::model::{embedded, ModelCard};
 use crate::pipeline::Detector;
 use crate::proto::v1::grasp_detector_server::GraspDetectorServer;
+use crate::security::layer::{http_auth, GrpcAuthLayer, Recorder};
+use crate::security::tls::{self, Front, TlsListener};
+use crate::security::{spawn_reloader, Security};
 use crate::service::{CameraRegistry, DetectService, ServiceLimits};
 
 pub use convert::{camera_from_proto, camera_to_proto, detect_input, detect_response};
@@ -115,6 +119,8 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<()> {
     config.validate()?;
+    // Before the model loads: a bad certificate or token file fails at once.
+    let security = Arc::new(Security::from_config(&config.security)?);
     let detector = load_detector(&config)?;
     let parameters = crate::model::weights::param_count(detector.spec())? as u64;
     let source = weights_source(&config)?;
@@ -143,6 +149,35 @@ pub async fn run(
         .build_v1()
         .map_err(|e| Error::Config(format!("reflection descriptor: {e}")))?;
 
+    let reloader = spawn_reloader(
+        security.clone(),
+        Duration::from_millis(config.security.reload_poll_ms),
+    );
+    let record: Recorder = {
+        let svc = svc.clone();
+        Arc::new(move |proto: &str, method: &str, code: &str, secs: f64| {
+            svc.metrics().record_request(proto, method, code, secs)
+        })
+    };
+    tracing::info!(
+        tls = security.tls.is_some(),
+        client_certificates = config.security.client_ca.is_some(),
+        tokens = config.security.tokens_enabled(),
+        rate_limit_per_s = config.security.rate_limit_per_s,
+        "security"
+    );
+    if config.security.insecure
+        && !config.security.tls_enabled()
+        && !config.security.tokens_enabled()
+    {
+        tracing::warn!(
+            http = %config.server.http_addr,
+            grpc = %config.server.grpc_addr,
+            "security.insecure: no TLS and no tokens; anyone who reaches these ports can \
+             run inference and rewrite camera calibrations"
+        );
+    }
+
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
@@ -151,22 +186,57 @@ pub async fn run(
     // service and gets the table's INVALID_ARGUMENT (with the limit named)
     // rather than tonic's own OUT_OF_RANGE.
     let msg = state.max_body_bytes.saturating_mul(2);
-    let grpc_server = tonic::transport::Server::builder()
-        .add_service(health)
+    let routes = tonic::service::Routes::new(health)
         .add_service(reflection)
         .add_service(
             GraspDetectorServer::new(grpc::Grpc::new(state.clone()))
                 .max_decoding_message_size(msg)
                 .max_encoding_message_size(msg),
-        )
-        .serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(listeners.grpc),
-            stopped(stop_rx.clone()),
         );
-    let grpc_task = tokio::spawn(grpc_server);
-    let http_server = axum::serve(listeners.http, http::router(state.clone()))
-        .with_graceful_shutdown(stopped(stop_rx));
-    let http_task = tokio::spawn(async move { http_server.await });
+    let mut grpc_builder = tonic::transport::Server::builder()
+        .layer(GrpcAuthLayer::new(security.clone(), record.clone()));
+    let grpc_stop = stopped(stop_rx.clone());
+    let grpc_task = match &security.tls {
+        None => tokio::spawn(
+            grpc_builder
+                .add_routes(routes)
+                .serve_with_incoming_shutdown(
+                    tokio_stream::wrappers::TcpListenerStream::new(listeners.grpc),
+                    grpc_stop,
+                ),
+        ),
+        Some(tls) => {
+            let conns = tls::incoming(listeners.grpc, tls.clone(), Front::Grpc);
+            let conns = tokio_stream::wrappers::ReceiverStream::new(conns)
+                .map(|(s, _)| Ok::<_, std::io::Error>(s));
+            tokio::spawn(
+                grpc_builder
+                    .add_routes(routes)
+                    .serve_with_incoming_shutdown(conns, grpc_stop),
+            )
+        }
+    };
+    let router = http::router(state.clone()).layer(axum::middleware::from_fn_with_state(
+        (security.clone(), record),
+        http_auth,
+    ));
+    let http_stop = stopped(stop_rx);
+    let http_task = match &security.tls {
+        None => {
+            let server = axum::serve(listeners.http, router).with_graceful_shutdown(http_stop);
+            tokio::spawn(async move { server.await })
+        }
+        Some(tls) => {
+            let local = listeners
+                .http
+                .local_addr()
+                .map_err(|e| Error::Config(format!("http listener: {e}")))?;
+            let rx = tls::incoming(listeners.http, tls.clone(), Front::Http);
+            let server =
+                axum::serve(TlsListener { rx, local }, router).with_graceful_shutdown(http_stop);
+            tokio::spawn(async move { server.await })
+        }
+    };
 
     // Readiness follows warm-up; health turns SERVING with it.
     let warm = {
@@ -182,6 +252,7 @@ pub async fn run(
     };
 
     shutdown.await;
+    reloader.abort();
     tracing::info!("shutting down: draining");
     warm.abort();
     state.draining.store(true, Ordering::SeqCst);

@@ -23,6 +23,15 @@ pub enum ServiceError {
         message: String,
         retry_after: Duration,
     },
+    #[error("rate limited: {message}")]
+    RateLimited {
+        message: String,
+        retry_after: Duration,
+    },
+    #[error("unauthenticated: {0}")]
+    Unauthenticated(String),
+    #[error("permission denied: {0}")]
+    PermissionDenied(String),
     #[error("deadline exceeded")]
     DeadlineExceeded,
     #[error("unavailable: {0}")]
@@ -54,6 +63,9 @@ impl ServiceError {
             ServiceError::PayloadTooLarge(_) => "payload_too_large",
             ServiceError::NotFound(_) => "not_found",
             ServiceError::Overloaded { .. } => "overloaded",
+            ServiceError::RateLimited { .. } => "rate_limited",
+            ServiceError::Unauthenticated(_) => "unauthenticated",
+            ServiceError::PermissionDenied(_) => "permission_denied",
             ServiceError::DeadlineExceeded => "deadline_exceeded",
             ServiceError::Unavailable(_) => "unavailable",
             ServiceError::Internal(_) => "internal",
@@ -65,7 +77,9 @@ impl ServiceError {
             ServiceError::InvalidInput(_) => 400,
             ServiceError::PayloadTooLarge(_) => 413,
             ServiceError::NotFound(_) => 404,
-            ServiceError::Overloaded { .. } => 429,
+            ServiceError::Overloaded { .. } | ServiceError::RateLimited { .. } => 429,
+            ServiceError::Unauthenticated(_) => 401,
+            ServiceError::PermissionDenied(_) => 403,
             ServiceError::DeadlineExceeded => 504,
             ServiceError::Unavailable(_) => 503,
             ServiceError::Internal(_) => 500,
@@ -79,17 +93,23 @@ impl ServiceError {
                 tonic::Code::InvalidArgument
             }
             ServiceError::NotFound(_) => tonic::Code::NotFound,
-            ServiceError::Overloaded { .. } => tonic::Code::ResourceExhausted,
+            ServiceError::Overloaded { .. } | ServiceError::RateLimited { .. } => {
+                tonic::Code::ResourceExhausted
+            }
+            ServiceError::Unauthenticated(_) => tonic::Code::Unauthenticated,
+            ServiceError::PermissionDenied(_) => tonic::Code::PermissionDenied,
             ServiceError::DeadlineExceeded => tonic::Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => tonic::Code::Unavailable,
             ServiceError::Internal(_) => tonic::Code::Internal,
         }
     }
 
-    /// Whole seconds for an HTTP `Retry-After` header (at least 1), overload only.
+    /// Whole seconds for an HTTP `Retry-After` header (at least 1), overload
+    /// and rate limits only.
     pub fn retry_after_secs(&self) -> Option<u64> {
         match self {
-            ServiceError::Overloaded { retry_after, .. } => {
+            ServiceError::Overloaded { retry_after, .. }
+            | ServiceError::RateLimited { retry_after, .. } => {
                 Some(retry_after.as_secs_f64().ceil().max(1.0) as u64)
             }
             _ => None,
@@ -182,6 +202,27 @@ mod tests {
                 Code::ResourceExhausted,
                 429,
                 "overloaded",
+            ),
+            (
+                ServiceError::RateLimited {
+                    message: "x".into(),
+                    retry_after: Duration::from_millis(10),
+                },
+                Code::ResourceExhausted,
+                429,
+                "rate_limited",
+            ),
+            (
+                ServiceError::Unauthenticated("x".into()),
+                Code::Unauthenticated,
+                401,
+                "unauthenticated",
+            ),
+            (
+                ServiceError::PermissionDenied("x".into()),
+                Code::PermissionDenied,
+                403,
+                "permission_denied",
             ),
             (
                 ServiceError::DeadlineExceeded,

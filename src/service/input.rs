@@ -149,6 +149,9 @@ pub struct DetectInput {
     pub request_id: Option<String>,
     /// Fairness key; the camera id when absent.
     pub client_id: Option<String>,
+    /// The authenticated token's name, set by the transport: the rate-limit
+    /// key when present (a client cannot pick another `client_id` to dodge it).
+    pub principal: Option<String>,
     /// Capped by the server's maximum; the server default when absent.
     pub deadline: Option<Instant>,
     /// "grpc" or "http", for the request's log span; empty in-process.

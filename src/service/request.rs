@@ -17,6 +17,7 @@ use super::cameras::CameraRegistry;
 use super::errors::ServiceError;
 use super::input::{declared_pixels, decode, roi_geometry};
 use super::metrics::Metrics;
+use super::rate_limit::ClientRateLimit;
 use super::{DetectInput, DetectOutcome, ImageInput, Timings};
 use super::{DrainReport, EngineConfig, EngineHandle, SubmitOptions};
 use crate::config::Config;
@@ -37,6 +38,9 @@ pub struct ServiceLimits {
     pub max_deadline: Duration,
     /// How the network input is cut when the request has no ROI.
     pub geometry: InputGeometry,
+    /// Detect requests per second per client (0: no limit), and the burst.
+    pub rate_limit_per_s: f64,
+    pub rate_limit_burst: u32,
 }
 
 impl Default for ServiceLimits {
@@ -55,6 +59,8 @@ impl ServiceLimits {
             default_deadline: Duration::from_millis(c.limits.default_deadline_ms),
             max_deadline: Duration::from_millis(c.limits.max_deadline_ms),
             geometry: InputGeometry::CenterCrop,
+            rate_limit_per_s: c.security.rate_limit_per_s,
+            rate_limit_burst: c.security.rate_limit_burst,
         }
     }
 }
@@ -67,6 +73,7 @@ struct Inner {
     cameras: CameraRegistry,
     metrics: Metrics,
     limits: ServiceLimits,
+    rate_limit: Option<ClientRateLimit>,
     /// Deadlines found passed before the engine saw the request.
     early_deadline_drops: AtomicU64,
 }
@@ -105,6 +112,7 @@ impl DetectService {
                 post,
                 cameras,
                 metrics: Metrics::new(),
+                rate_limit: ClientRateLimit::new(limits.rate_limit_per_s, limits.rate_limit_burst),
                 limits,
                 early_deadline_drops: AtomicU64::new(0),
             }),
@@ -234,6 +242,14 @@ impl DetectService {
             }
         }
         let camera_id = non_empty(req.camera_id);
+        // Before any decoding: a client over its rate costs the server nothing more.
+        if let Some(rl) = &i.rate_limit {
+            let key = non_empty(req.principal.clone())
+                .or_else(|| non_empty(req.client_id.clone()))
+                .or_else(|| camera_id.clone())
+                .unwrap_or_default();
+            rl.check(&key)?;
+        }
         let camera = camera_id
             .as_deref()
             .map(|id| i.cameras.get(id))
