@@ -46,6 +46,8 @@ pub struct ServerConfig {
     /// Network worker threads (rayon pool and candle); 0 = every core.
     /// `--threads` / `GRASPD_THREADS` take precedence.
     pub threads: usize,
+    /// Nice value of the inference threads (0..=19; 0 = same as the runtime).
+    pub inference_nice: i32,
 }
 
 impl Default for ServerConfig {
@@ -56,6 +58,7 @@ impl Default for ServerConfig {
             drain_timeout_ms: 10_000,
             max_body_bytes: 32 << 20,
             threads: 0,
+            inference_nice: 10,
         }
     }
 }
@@ -147,6 +150,7 @@ impl BatchingConfig {
             max_wait: std::time::Duration::from_secs_f64(self.max_wait_ms.max(0.0) / 1e3),
             queue_capacity: self.queue_capacity,
             max_in_flight: self.max_in_flight,
+            ..EngineConfig::default()
         }
     }
 }
@@ -361,6 +365,7 @@ impl Config {
                 (1u64 << 30) as f64,
             ),
             ("server.threads", s.threads as f64, 0.0, 1024.0),
+            ("server.inference_nice", s.inference_nice as f64, 0.0, 19.0),
             (
                 "batching.max_batch_size",
                 b.max_batch_size as f64,

@@ -270,6 +270,7 @@ fn every_key_is_settable_from_the_environment_and_round_trips() {
     full.server.grpc_addr = "0.0.0.0:1051".parse().unwrap();
     full.server.drain_timeout_ms = 1234;
     full.server.max_body_bytes = 4096;
+    full.server.inference_nice = 5;
     full.model.arch = Arch::Ggcnn2;
     full.model.variant = Some(Default::default());
     full.model.modality = Some(Modality::Depth);

@@ -31,6 +31,7 @@ async fn start(shared: &Path, name: &str, max_batch_size: usize) -> DetectServic
         max_wait: Duration::from_millis(50),
         queue_capacity: 64,
         max_in_flight: 64,
+        ..EngineConfig::default()
     };
     let cameras = CameraRegistry::load(camera_dir(name)).unwrap();
     // The default 5 s deadline is for production; six services sharing two busy

@@ -87,6 +87,7 @@ fn config(max_batch_size: usize) -> EngineConfig {
         max_wait: Duration::from_millis(2),
         queue_capacity: 100,
         max_in_flight: 200,
+        ..EngineConfig::default()
     }
 }
 
@@ -503,4 +504,44 @@ async fn backend_panic_fails_its_batch_only() {
     assert_eq!(rig.spawn(6, 0, "c").await.unwrap(), Ok(60));
     let s = rig.engine.stats().snapshot();
     assert_eq!((s.backend_errors, s.in_flight), (2, 0));
+}
+
+/// Nice value of each of this process's threads named `name` (Linux /proc).
+#[cfg(target_os = "linux")]
+fn thread_nices(name: &str) -> Vec<i64> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir("/proc/self/task").unwrap() {
+        let dir = t.unwrap().path();
+        let comm = std::fs::read_to_string(dir.join("comm")).unwrap_or_default();
+        if comm.trim() != name {
+            continue;
+        }
+        let stat = std::fs::read_to_string(dir.join("stat")).unwrap();
+        // Fields after the parenthesised command: state is field 3, nice field 19.
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        out.push(rest.split(' ').nth(16).unwrap().parse().unwrap());
+    }
+    out
+}
+
+#[cfg(target_os = "linux")]
+#[tokio::test]
+async fn compute_nice_lowers_the_engine_thread_and_the_compute_pool() {
+    let mut c = config(2);
+    c.compute_nice = 7;
+    let rig = Rig::ready(c, false).await;
+    let engine = thread_nices("graspd-engine");
+    assert!(
+        !engine.is_empty() && engine.iter().all(|&n| n == 7),
+        "{engine:?}"
+    );
+    // rayon's pool threads carry the network's kernels.
+    let pool = rayon::current_num_threads();
+    let niced: Vec<i64> = rayon::broadcast(|_| {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap();
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        rest.split(' ').nth(16).unwrap().parse::<i64>().unwrap()
+    });
+    assert_eq!(niced, vec![7; pool]);
+    drop(rig);
 }

@@ -63,6 +63,7 @@ macro_rules! env_from_str {
     )*};
 }
 env_from_str!(
+    i32,
     u32,
     u64,
     usize,
@@ -127,6 +128,7 @@ config_keys!(
     server.drain_timeout_ms,
     server.max_body_bytes,
     server.threads,
+    server.inference_nice,
     model.arch,
     model.variant,
     model.modality,

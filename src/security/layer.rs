@@ -1,8 +1,11 @@
-//! The authentication step of both front ends: decided from the method path
-//! and the `authorization` header alone, before a body byte is read, so an
-//! unauthenticated upload costs the server its headers only. The decision
+//! The front door of both transports: authentication, then admission of unary
+//! detect calls, each decided from the method path and headers alone, before a
+//! body byte is read. An unauthenticated upload costs the server its headers
+//! only, and during a burst a refused request is answered at once instead of
+//! after its own (and everyone else's) upload. The authentication decision
 //! ([`Access`]) rides along as a request extension for the handlers (the rate
-//! limit key, the model details behind `admin`).
+//! limit key, the model details behind `admin`); the admission permit is held
+//! until the handler has answered.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -17,45 +20,52 @@ use axum::response::{IntoResponse, Response};
 
 use super::auth::{grpc_need, http_need};
 use super::Security;
-use crate::service::ServiceError;
+use crate::service::{DetectService, ServiceError};
 
-/// Tower layer for tonic's router.
+/// What the front door consults: the credentials, and the service for
+/// admission and for counting refusals.
 #[derive(Clone)]
-pub struct GrpcAuthLayer {
-    security: Arc<Security>,
-    record: Recorder,
+pub struct FrontDoor {
+    pub security: Arc<Security>,
+    pub svc: DetectService,
 }
 
-/// Counts a refusal in `graspd_requests_total` / the latency histogram.
-pub type Recorder = Arc<dyn Fn(&str, &str, &str, f64) + Send + Sync>;
-
-impl GrpcAuthLayer {
-    pub fn new(security: Arc<Security>, record: Recorder) -> Self {
-        GrpcAuthLayer { security, record }
+impl FrontDoor {
+    fn record(&self, protocol: &str, method: &str, code: &str, t0: Instant) {
+        self.svc
+            .metrics()
+            .record_request(protocol, method, code, t0.elapsed().as_secs_f64());
     }
 }
 
-impl<S> tower::Layer<S> for GrpcAuthLayer {
-    type Service = GrpcAuth<S>;
-    fn layer(&self, inner: S) -> GrpcAuth<S> {
-        GrpcAuth {
+/// Tower layer for tonic's router.
+#[derive(Clone)]
+pub struct GrpcFrontDoorLayer(pub FrontDoor);
+
+impl<S> tower::Layer<S> for GrpcFrontDoorLayer {
+    type Service = GrpcFrontDoor<S>;
+    fn layer(&self, inner: S) -> GrpcFrontDoor<S> {
+        GrpcFrontDoor {
             inner,
-            security: self.security.clone(),
-            record: self.record.clone(),
+            door: self.0.clone(),
         }
     }
 }
 
 #[derive(Clone)]
-pub struct GrpcAuth<S> {
+pub struct GrpcFrontDoor<S> {
     inner: S,
-    security: Arc<Security>,
-    record: Recorder,
+    door: FrontDoor,
 }
+
+/// Unary detection: admitted at the door. Streams are long-lived and admit
+/// each frame in the engine instead.
+const GRPC_DETECT: &str = "/graspd.v1.GraspDetector/Detect";
+const HTTP_DETECT: &str = "/v1/detect";
 
 type BoxFuture<T> = Pin<Box<dyn Future<Output = T> + Send>>;
 
-impl<S, B> tower::Service<axum::http::Request<B>> for GrpcAuth<S>
+impl<S, B> tower::Service<axum::http::Request<B>> for GrpcFrontDoor<S>
 where
     S: tower::Service<axum::http::Request<B>, Response = axum::http::Response<tonic::body::Body>>,
     S::Future: Send + 'static,
@@ -76,14 +86,28 @@ where
             .headers()
             .get(header::AUTHORIZATION)
             .map(HeaderValue::as_bytes);
-        match self.security.authorize(grpc_need(path), auth, &method) {
-            Ok(access) => {
+        let detect = path == GRPC_DETECT;
+        let decided = self
+            .door
+            .security
+            .authorize(grpc_need(path), auth, &method)
+            .and_then(|access| {
+                let permit = detect.then(|| self.door.svc.try_admit()).transpose()?;
+                Ok((access, permit))
+            });
+        match decided {
+            Ok((access, permit)) => {
                 req.extensions_mut().insert(access);
-                Box::pin(self.inner.call(req))
+                let fut = self.inner.call(req);
+                Box::pin(async move {
+                    let r = fut.await;
+                    drop(permit);
+                    r
+                })
             }
             Err(e) => {
                 let code = format!("{:?}", e.grpc_code());
-                (self.record)("grpc", &method, &code, t0.elapsed().as_secs_f64());
+                self.door.record("grpc", &method, &code, t0);
                 let resp = tonic::Status::from(&e).into_http::<tonic::body::Body>();
                 Box::pin(async move { Ok(resp) })
             }
@@ -92,8 +116,8 @@ where
 }
 
 /// axum middleware (`from_fn_with_state`) doing the same for HTTP.
-pub async fn http_auth(
-    State((security, record)): State<(Arc<Security>, Recorder)>,
+pub async fn http_front_door(
+    State(door): State<FrontDoor>,
     mut req: Request,
     next: Next,
 ) -> Response {
@@ -103,19 +127,23 @@ pub async fn http_auth(
         .headers()
         .get(header::AUTHORIZATION)
         .map(HeaderValue::as_bytes);
-    match security.authorize(http_need(req.method(), &path), auth, &path) {
-        Ok(access) => {
+    let detect = path == HTTP_DETECT && req.method() == axum::http::Method::POST;
+    let decided = door
+        .security
+        .authorize(http_need(req.method(), &path), auth, &path)
+        .and_then(|access| {
+            let permit = detect.then(|| door.svc.try_admit()).transpose()?;
+            Ok((access, permit))
+        });
+    match decided {
+        Ok((access, permit)) => {
             req.extensions_mut().insert(access);
-            next.run(req).await
+            let r = next.run(req).await;
+            drop(permit);
+            r
         }
         Err(e) => {
-            let route = route_label(&path);
-            record(
-                "http",
-                route,
-                &e.http_status().to_string(),
-                t0.elapsed().as_secs_f64(),
-            );
+            door.record("http", route_label(&path), &e.http_status().to_string(), t0);
             refusal(&e)
         }
     }
@@ -142,6 +170,10 @@ fn refusal(e: &ServiceError) -> Response {
         e.json_body(),
     )
         .into_response();
+    if let Some(secs) = e.retry_after_secs() {
+        r.headers_mut()
+            .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+    }
     if matches!(e, ServiceError::Unauthenticated(_)) {
         r.headers_mut().insert(
             header::WWW_AUTHENTICATE,

@@ -24,7 +24,7 @@ use crate::model::weights::WeightsSource;
 use crate::model::{embedded, ModelCard};
 use crate::pipeline::Detector;
 use crate::proto::v1::grasp_detector_server::GraspDetectorServer;
-use crate::security::layer::{http_auth, GrpcAuthLayer, Recorder};
+use crate::security::layer::{http_front_door, FrontDoor, GrpcFrontDoorLayer};
 use crate::security::tls::{self, Front, TlsListener};
 use crate::security::{spawn_reloader, Security};
 use crate::service::{CameraRegistry, DetectService, ServiceLimits};
@@ -126,9 +126,13 @@ pub async fn run(
     let source = weights_source(&config)?;
     let weights_sha256 = source.sha256()?;
     let cameras = CameraRegistry::load(&config.cameras.dir)?;
+    let engine = crate::service::EngineConfig {
+        compute_nice: config.server.inference_nice,
+        ..config.batching.engine_config()
+    };
     let svc = DetectService::start(
         detector,
-        config.batching.engine_config(),
+        engine,
         cameras,
         ServiceLimits::from_config(&config),
     )?;
@@ -153,11 +157,9 @@ pub async fn run(
         security.clone(),
         Duration::from_millis(config.security.reload_poll_ms),
     );
-    let record: Recorder = {
-        let svc = svc.clone();
-        Arc::new(move |proto: &str, method: &str, code: &str, secs: f64| {
-            svc.metrics().record_request(proto, method, code, secs)
-        })
+    let door = FrontDoor {
+        security: security.clone(),
+        svc: svc.clone(),
     };
     tracing::info!(
         tls = security.tls.is_some(),
@@ -193,8 +195,8 @@ pub async fn run(
                 .max_decoding_message_size(msg)
                 .max_encoding_message_size(msg),
         );
-    let mut grpc_builder = tonic::transport::Server::builder()
-        .layer(GrpcAuthLayer::new(security.clone(), record.clone()));
+    let mut grpc_builder =
+        tonic::transport::Server::builder().layer(GrpcFrontDoorLayer(door.clone()));
     let grpc_stop = stopped(stop_rx.clone());
     let grpc_task = match &security.tls {
         None => tokio::spawn(
@@ -216,10 +218,8 @@ pub async fn run(
             )
         }
     };
-    let router = http::router(state.clone()).layer(axum::middleware::from_fn_with_state(
-        (security.clone(), record),
-        http_auth,
-    ));
+    let router = http::router(state.clone())
+        .layer(axum::middleware::from_fn_with_state(door, http_front_door));
     let http_stop = stopped(stop_rx);
     let http_task = match &security.tls {
         None => {

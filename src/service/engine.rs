@@ -194,7 +194,12 @@ impl<B: BatchBackend> EngineHandle<B> {
             key: B::batch_key,
             config,
         });
-        let threads = worker::spawn(backend, shared.config.max_batch_size, stats)?;
+        let threads = worker::spawn(
+            backend,
+            shared.config.max_batch_size,
+            shared.config.compute_nice,
+            stats,
+        )?;
         runtime.spawn(schedule(Arc::clone(&shared), threads));
         Ok(EngineHandle { shared })
     }

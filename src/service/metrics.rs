@@ -80,7 +80,7 @@ impl Metrics {
             families: Mutex::new(BTreeMap::new()),
         };
         use Kind::*;
-        let defs: [Def; 9] = [
+        let defs: [Def; 10] = [
             (
                 "graspd_requests_total",
                 "Requests answered, by protocol, method and status code.",
@@ -127,6 +127,15 @@ impl Metrics {
             (
                 "graspd_in_flight",
                 "Requests admitted to the engine and not yet answered.",
+                Gauge,
+                &[],
+                &[],
+            ),
+            (
+                "graspd_admitted",
+                "Unary detect requests past the front door's admission (reading their body, \
+                 decoding, queued or running); at batching.max_in_flight new ones are refused \
+                 from their headers.",
                 Gauge,
                 &[],
                 &[],

@@ -26,5 +26,5 @@ pub use input::{DetectInput, ImageEncoding, ImageInput, Roi};
 pub use metrics::Metrics;
 pub use outcome::{DetectOutcome, Timings};
 pub use rate_limit::ClientRateLimit;
-pub use request::{DetectService, ServiceLimits};
+pub use request::{AdmissionPermit, DetectService, ServiceLimits};
 pub use stats::{EngineStats, StatsSnapshot};

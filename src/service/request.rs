@@ -74,8 +74,16 @@ struct Inner {
     metrics: Metrics,
     limits: ServiceLimits,
     rate_limit: Option<ClientRateLimit>,
+    /// The front door: unary detect requests from their headers to their answer.
+    admission: Arc<tokio::sync::Semaphore>,
+    max_admitted: usize,
     /// Deadlines found passed before the engine saw the request.
     early_deadline_drops: AtomicU64,
+}
+
+/// A request's place at the front door; released when dropped.
+pub struct AdmissionPermit {
+    _permit: tokio::sync::OwnedSemaphorePermit,
 }
 
 /// The service core; cheap to clone, one per process.
@@ -102,6 +110,7 @@ impl DetectService {
         limits: ServiceLimits,
     ) -> crate::Result<DetectService> {
         let (spec, card) = (detector.spec().clone(), detector.card().clone());
+        let max_admitted = engine.max_in_flight;
         let post = detector.default_post_config();
         let engine = EngineHandle::start(DetectorBackend::new(detector), engine)?;
         Ok(DetectService {
@@ -113,6 +122,8 @@ impl DetectService {
                 cameras,
                 metrics: Metrics::new(),
                 rate_limit: ClientRateLimit::new(limits.rate_limit_per_s, limits.rate_limit_burst),
+                admission: Arc::new(tokio::sync::Semaphore::new(max_admitted)),
+                max_admitted,
                 limits,
                 early_deadline_drops: AtomicU64::new(0),
             }),
@@ -150,9 +161,31 @@ impl DetectService {
         &self.inner.limits
     }
 
+    /// Admission at the front door, from a request's headers alone: the
+    /// transports call it before reading a body, and hold the permit until the
+    /// answer. Refusing here is what keeps rejections fast during a burst: a
+    /// refused request never waits for its own (or anyone else's) upload.
+    pub fn try_admit(&self) -> Result<AdmissionPermit, ServiceError> {
+        let i = &self.inner;
+        match Arc::clone(&i.admission).try_acquire_owned() {
+            Ok(p) => Ok(AdmissionPermit { _permit: p }),
+            Err(_) => Err(ServiceError::overloaded(format!(
+                "{} requests already admitted (batching.max_in_flight)",
+                i.max_admitted
+            ))),
+        }
+    }
+
+    /// Requests holding an [`AdmissionPermit`].
+    pub fn admitted(&self) -> usize {
+        self.inner.max_admitted - self.inner.admission.available_permits()
+    }
+
     /// `/metrics`: the engine's counters mirrored in, then rendered.
     pub fn render_metrics(&self) -> String {
         let i = &self.inner;
+        i.metrics
+            .set_gauge("graspd_admitted", &[], self.admitted() as f64);
         let early = i.early_deadline_drops.load(Ordering::Relaxed);
         i.metrics.sync_engine(
             &i.engine.stats().snapshot(),

@@ -42,6 +42,11 @@ pub struct EngineConfig {
     pub queue_capacity: usize,
     /// Admitted and unanswered (queued plus running).
     pub max_in_flight: usize,
+    /// Nice value of the engine thread and the compute (rayon) pool, 0 = leave
+    /// them be. Positive values let the runtime threads (admission, health,
+    /// refusals) preempt inference when cores are few; alone on the machine the
+    /// network runs as fast as before.
+    pub compute_nice: i32,
 }
 
 impl Default for EngineConfig {
@@ -51,6 +56,7 @@ impl Default for EngineConfig {
             max_wait: Duration::from_millis(2),
             queue_capacity: 64,
             max_in_flight: 128,
+            compute_nice: 0,
         }
     }
 }

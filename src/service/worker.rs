@@ -36,9 +36,34 @@ pub(crate) struct Channels<I, O> {
     pub exited: oneshot::Receiver<()>,
 }
 
+/// Lowers the calling thread's priority (Linux: nice is per thread) and that
+/// of every thread in rayon's global pool, where the network's kernels run.
+fn lower_compute_priority(nice: i32) {
+    #[cfg(target_os = "linux")]
+    {
+        let set = || {
+            // SAFETY: setpriority takes plain integers; who = 0 is the calling thread.
+            let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+            if r != 0 {
+                tracing::warn!(
+                    nice,
+                    "setpriority failed: {}",
+                    std::io::Error::last_os_error()
+                );
+            }
+        };
+        set();
+        rayon::broadcast(|_| set());
+        tracing::info!(nice, "inference threads reniced");
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
+}
+
 pub(crate) fn spawn<B: BatchBackend>(
     backend: B,
     max_batch: usize,
+    compute_nice: i32,
     stats: Arc<EngineStats>,
 ) -> Result<Channels<B::Input, B::Output>, Error> {
     let (batches, rx) = mpsc::channel();
@@ -48,6 +73,9 @@ pub(crate) fn spawn<B: BatchBackend>(
         .name("graspd-engine".into())
         .spawn(move || {
             let _exit = exit_tx;
+            if compute_nice != 0 {
+                lower_compute_priority(compute_nice);
+            }
             run(backend, max_batch, rx, warm_tx, &stats);
         })
         .map_err(|e| Error::Config(format!("cannot start the engine thread: {e}")))?;
