@@ -36,11 +36,15 @@ pub struct Summary {
     pub percentiles: Vec<(f64, f64)>,
     pub histogram: Vec<Bucket>,
     pub status: BTreeMap<String, u64>,
+    /// Per status, (percentile, latency ms) for p50, p90, p99 and the slowest
+    /// (100): a burst's refusals and answers have very different latencies.
+    pub status_latency: BTreeMap<String, Vec<(f64, f64)>>,
     pub errors: BTreeMap<String, u64>,
 }
 
 pub const PERCENTILES: [f64; 5] = [50.0, 90.0, 95.0, 99.0, 99.9];
 pub const HISTOGRAM_BUCKETS: usize = 10;
+pub const STATUS_PERCENTILES: [f64; 4] = [50.0, 90.0, 99.0, 100.0];
 
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
@@ -102,8 +106,13 @@ pub fn summarize(samples: &[Sample], wall: Duration) -> Summary {
     let sum: f64 = lat.iter().map(|&d| ms(d)).sum();
     let mut status = BTreeMap::new();
     let mut errors = BTreeMap::new();
+    let mut per_status: BTreeMap<String, Vec<Duration>> = BTreeMap::new();
     for s in samples {
         *status.entry(s.status.clone()).or_insert(0) += 1;
+        per_status
+            .entry(s.status.clone())
+            .or_default()
+            .push(s.latency);
         if let Some(e) = &s.error {
             *errors.entry(e.clone()).or_insert(0) += 1;
         }
@@ -125,6 +134,17 @@ pub fn summarize(samples: &[Sample], wall: Duration) -> Summary {
             .collect(),
         histogram: histogram(&lat, HISTOGRAM_BUCKETS),
         status,
+        status_latency: per_status
+            .into_iter()
+            .map(|(k, mut v)| {
+                v.sort_unstable();
+                let ps = STATUS_PERCENTILES
+                    .iter()
+                    .map(|&p| (p, ms(percentile(&v, p))))
+                    .collect();
+                (k, ps)
+            })
+            .collect(),
         errors,
     }
 }
@@ -158,7 +178,14 @@ pub fn render_text(s: &Summary) -> String {
     }
     let _ = writeln!(o, "\nStatus code distribution:");
     for (k, v) in &s.status {
-        let _ = writeln!(o, "  [{k}]\t{v} responses");
+        let lat: Vec<String> = s
+            .status_latency
+            .get(k)
+            .into_iter()
+            .flatten()
+            .map(|(p, ms)| format!("p{p}={ms:.1}"))
+            .collect();
+        let _ = writeln!(o, "  [{k}]\t{v} responses\t(ms: {})", lat.join(" "));
     }
     if !s.errors.is_empty() {
         let _ = writeln!(o, "\nError distribution:");
@@ -186,6 +213,26 @@ mod tests {
         // ceil(0.999 * 100) = 100
         assert_eq!(percentile(&v, 99.9), d(100));
         assert_eq!(percentile(&v, 0.0), d(1));
+    }
+
+    #[test]
+    fn latency_is_split_by_status() {
+        let sample = |ms: u64, status: &str| Sample {
+            latency: d(ms),
+            status: status.into(),
+            error: None,
+        };
+        let mut v: Vec<Sample> = (1..=10).map(|i| sample(i * 100, "OK")).collect();
+        v.extend((1..=4).map(|i| sample(i, "ResourceExhausted")));
+        let s = summarize(&v, d(1000));
+        assert_eq!(
+            s.status_latency["ResourceExhausted"],
+            vec![(50.0, 2.0), (90.0, 4.0), (99.0, 4.0), (100.0, 4.0)]
+        );
+        assert_eq!(s.status_latency["OK"][0], (50.0, 500.0));
+        assert_eq!(s.status_latency["OK"][3], (100.0, 1000.0));
+        assert!(render_text(&s)
+            .contains("[ResourceExhausted]\t4 responses\t(ms: p50=2.0 p90=4.0 p99=4.0 p100=4.0)"));
     }
 
     #[test]
