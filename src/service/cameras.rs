@@ -32,6 +32,7 @@ impl CameraRegistry {
     pub fn load(dir: impl Into<PathBuf>) -> Result<CameraRegistry> {
         let dir = dir.into();
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        sweep_stale_temp_files(&dir);
         let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
             .map_err(|e| Error::io(&dir, e))?
             .filter_map(|entry| entry.ok().map(|e| e.path()))
@@ -148,6 +149,33 @@ impl CameraRegistry {
     }
 }
 
+/// A save's temporary file outlives it only when the process died mid-write
+/// (kill -9, power loss). Saves take milliseconds, so one older than this is
+/// stale even when another process shares the directory.
+const STALE_TEMP_AGE: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Removes stale `.ID.toml.tmp.PID.N` files (never loaded, but they pile up).
+fn sweep_stale_temp_files(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with('.') && name.contains(".toml.tmp.")) {
+            continue;
+        }
+        let age = e
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok());
+        if age.is_some_and(|a| a > STALE_TEMP_AGE) && std::fs::remove_file(e.path()).is_ok() {
+            tracing::info!(file = %e.path().display(), "removed a stale temporary profile file");
+        }
+    }
+}
+
 fn remove_file(path: &Path) -> Result<(), ServiceError> {
     match std::fs::remove_file(path) {
         Ok(()) => {}
@@ -182,6 +210,31 @@ mod tests {
         let mut p = CameraProfile::from_toml_str(&text).unwrap();
         p.id = id.to_string();
         p
+    }
+
+    #[test]
+    fn stale_temp_files_of_killed_saves_are_swept_at_load() {
+        let dir = temp_dir("sweep");
+        example("cam-a").save_atomic(&dir).unwrap();
+        let old = dir.join(".cam-a.toml.tmp.4242.0");
+        let fresh = dir.join(".cam-a.toml.tmp.4243.0");
+        for p in [&old, &fresh] {
+            std::fs::write(p, "half a profile").unwrap();
+        }
+        let past = std::time::SystemTime::now() - std::time::Duration::from_secs(3600);
+        std::fs::File::options()
+            .write(true)
+            .open(&old)
+            .unwrap()
+            .set_modified(past)
+            .unwrap();
+        let reg = CameraRegistry::load(&dir).unwrap();
+        assert_eq!(reg.len(), 1);
+        assert!(!old.exists(), "an hour-old temp file is a killed save's");
+        assert!(
+            fresh.exists(),
+            "a fresh one may be another process's save in progress"
+        );
     }
 
     #[test]
