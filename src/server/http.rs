@@ -204,7 +204,8 @@ fn json_image(what: &str, img: Option<JsonImage>) -> Result<Option<ImageInput>, 
     Ok(Some(ImageInput::with_declared(bytes, encoding, w, h)))
 }
 
-fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
+/// The JSON body of `POST /v1/detect` as a request (public for the fuzz targets).
+pub fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
     let j: JsonDetect = serde_json::from_slice(bytes)
         .map_err(|e| ServiceError::invalid(format!("malformed JSON: {e}")))?;
     Ok(DetectInput {
@@ -226,6 +227,21 @@ fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
         deadline: None,
         protocol: "http",
     })
+}
+
+/// A multipart `POST /v1/detect` body as a request, given its content type
+/// (public for the fuzz targets).
+pub async fn from_multipart_body(
+    content_type: &str,
+    body: axum::body::Bytes,
+) -> Result<DetectInput, ServiceError> {
+    let req = axum::http::Request::builder()
+        .method("POST")
+        .uri("/v1/detect")
+        .header(header::CONTENT_TYPE, content_type)
+        .body(Body::from(body))
+        .map_err(|e| ServiceError::invalid(format!("multipart: {e}")))?;
+    from_multipart(req).await
 }
 
 async fn from_multipart(req: Request) -> Result<DetectInput, ServiceError> {

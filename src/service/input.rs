@@ -6,6 +6,7 @@ use std::io::Cursor;
 use tokio::time::Instant;
 
 use super::errors::ServiceError;
+use super::request::ServiceLimits;
 use crate::geometry::CameraProfile;
 use crate::image_io::{decode_depth, decode_rgb, DepthEncoding, Frame, RgbEncoding};
 use crate::preprocess::InputGeometry;
@@ -204,6 +205,55 @@ pub(crate) fn decode(
         }
     }
     Ok(frame)
+}
+
+/// The request's size limits on its images, checked before any decoding: the
+/// bytes of both together, and each one's pixels as its header declares them.
+pub(crate) fn check_image_limits(
+    lim: &ServiceLimits,
+    rgb: Option<&ImageInput>,
+    depth: Option<&ImageInput>,
+) -> Result<(), ServiceError> {
+    let bytes: u64 = [rgb, depth]
+        .iter()
+        .flatten()
+        .map(|i| i.bytes.len() as u64)
+        .sum();
+    if bytes > lim.max_body_bytes {
+        return Err(ServiceError::PayloadTooLarge(format!(
+            "images total {bytes} bytes, the limit is {}",
+            lim.max_body_bytes
+        )));
+    }
+    for (what, img) in [("rgb", rgb), ("depth", depth)] {
+        if let Some((0, _) | (_, 0)) = img.and_then(|i| i.encoding.raw_dims()) {
+            return Err(ServiceError::invalid(format!(
+                "the {what} image: raw encodings need a non-zero width and height"
+            )));
+        }
+        let Some(px) = img.and_then(declared_pixels) else {
+            continue;
+        };
+        if px > lim.max_image_pixels {
+            return Err(ServiceError::invalid(format!(
+                "the {what} image has {px} pixels, the limit is {}",
+                lim.max_image_pixels
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// What the request path does with a request's image bytes, without a model:
+/// the limits, then decoding into a frame. The fuzz targets' way in.
+pub fn decode_images(
+    lim: &ServiceLimits,
+    rgb: Option<ImageInput>,
+    depth: Option<ImageInput>,
+    depth_scale: f32,
+) -> Result<Frame, ServiceError> {
+    check_image_limits(lim, rgb.as_ref(), depth.as_ref())?;
+    decode(rgb, depth, depth_scale, None)
 }
 
 pub(crate) fn roi_geometry(r: Roi, (w, h): (usize, usize)) -> Result<InputGeometry, ServiceError> {

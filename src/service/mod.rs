@@ -22,7 +22,7 @@ pub use engine::{
     SubmitOptions,
 };
 pub use errors::ServiceError;
-pub use input::{DetectInput, ImageEncoding, ImageInput, Roi};
+pub use input::{decode_images, DetectInput, ImageEncoding, ImageInput, Roi};
 pub use metrics::Metrics;
 pub use outcome::{DetectOutcome, Timings};
 pub use rate_limit::ClientRateLimit;

@@ -15,7 +15,7 @@ use tracing::Instrument;
 use super::backend::DetectorBackend;
 use super::cameras::CameraRegistry;
 use super::errors::ServiceError;
-use super::input::{declared_pixels, decode, roi_geometry};
+use super::input::{check_image_limits, decode, roi_geometry};
 use super::metrics::Metrics;
 use super::rate_limit::ClientRateLimit;
 use super::{DetectInput, DetectOutcome, ImageInput, Timings};
@@ -382,34 +382,6 @@ impl DetectService {
         rgb: Option<&ImageInput>,
         depth: Option<&ImageInput>,
     ) -> Result<(), ServiceError> {
-        let lim = &self.inner.limits;
-        let bytes: u64 = [rgb, depth]
-            .iter()
-            .flatten()
-            .map(|i| i.bytes.len() as u64)
-            .sum();
-        if bytes > lim.max_body_bytes {
-            return Err(ServiceError::PayloadTooLarge(format!(
-                "images total {bytes} bytes, the limit is {}",
-                lim.max_body_bytes
-            )));
-        }
-        for (what, img) in [("rgb", rgb), ("depth", depth)] {
-            if let Some((0, _) | (_, 0)) = img.and_then(|i| i.encoding.raw_dims()) {
-                return Err(ServiceError::invalid(format!(
-                    "the {what} image: raw encodings need a non-zero width and height"
-                )));
-            }
-            let Some(px) = img.and_then(declared_pixels) else {
-                continue;
-            };
-            if px > lim.max_image_pixels {
-                return Err(ServiceError::invalid(format!(
-                    "the {what} image has {px} pixels, the limit is {}",
-                    lim.max_image_pixels
-                )));
-            }
-        }
-        Ok(())
+        check_image_limits(&self.inner.limits, rgb, depth)
     }
 }
