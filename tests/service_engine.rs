@@ -527,14 +527,20 @@ fn thread_nices(name: &str) -> Vec<i64> {
 #[cfg(target_os = "linux")]
 #[tokio::test]
 async fn compute_nice_lowers_the_engine_thread_and_the_compute_pool() {
+    // Other tests' engines (nice 0) may be alive in this process too, and
+    // threads the engine starts inherit its name: count the threads at 7,
+    // which only this test's engine (and what it starts) can be.
+    let at_7 = || {
+        thread_nices("graspd-engine")
+            .iter()
+            .filter(|&&n| n == 7)
+            .count()
+    };
+    let before = at_7();
     let mut c = config(2);
     c.compute_nice = 7;
     let rig = Rig::ready(c, false).await;
-    let engine = thread_nices("graspd-engine");
-    assert!(
-        !engine.is_empty() && engine.iter().all(|&n| n == 7),
-        "{engine:?}"
-    );
+    assert!(at_7() > before, "{:?}", thread_nices("graspd-engine"));
     // rayon's pool threads carry the network's kernels.
     let pool = rayon::current_num_threads();
     let niced: Vec<i64> = rayon::broadcast(|_| {
