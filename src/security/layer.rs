@@ -16,7 +16,7 @@ use std::time::Instant;
 use axum::extract::{Request, State};
 use axum::http::{header, HeaderValue};
 use axum::middleware::Next;
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 
 use super::auth::{grpc_need, http_need};
 use super::Security;
@@ -162,18 +162,7 @@ fn route_label(path: &str) -> &'static str {
 }
 
 fn refusal(e: &ServiceError) -> Response {
-    let status = axum::http::StatusCode::from_u16(e.http_status())
-        .unwrap_or(axum::http::StatusCode::UNAUTHORIZED);
-    let mut r = (
-        status,
-        [(header::CONTENT_TYPE, "application/json")],
-        e.json_body(),
-    )
-        .into_response();
-    if let Some(secs) = e.retry_after_secs() {
-        r.headers_mut()
-            .insert(header::RETRY_AFTER, HeaderValue::from(secs));
-    }
+    let mut r = crate::server::error_response(e.clone());
     if matches!(e, ServiceError::Unauthenticated(_)) {
         r.headers_mut().insert(
             header::WWW_AUTHENTICATE,

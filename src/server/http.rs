@@ -86,6 +86,12 @@ impl IntoResponse for ApiError {
 
 type ApiResult<T> = Result<T, ApiError>;
 
+/// A service error as the HTTP front end answers it (status, JSON body,
+/// Retry-After), for the layers in front of the handlers too.
+pub(crate) fn error_response(e: ServiceError) -> Response {
+    ApiError::from(e).into_response()
+}
+
 fn json_response(status: StatusCode, v: &impl serde::Serialize) -> Response {
     match serde_json::to_string(v) {
         Ok(s) => (status, [(header::CONTENT_TYPE, "application/json")], s).into_response(),

@@ -30,6 +30,7 @@ use crate::security::{spawn_reloader, Security};
 use crate::service::{CameraRegistry, DetectService, ServiceLimits};
 
 pub use convert::{camera_from_proto, camera_to_proto, detect_input, detect_response};
+pub(crate) use http::error_response;
 pub use http::{
     from_json as detect_input_from_json, from_multipart_body as detect_input_from_multipart,
 };
