@@ -32,8 +32,9 @@ pub struct TrainBenchResult {
     /// one-off preparations land here.
     pub ms_first_step: f64,
     /// Peak resident set of the process after this batch size's steps (Linux
-    /// `VmHWM`; `None` elsewhere). It only grows, so with several batch sizes in
-    /// one process it is the largest so far.
+    /// `VmHWM`; `None` elsewhere). It is the process's peak so far, so with several
+    /// batch sizes in one process it covers the earlier ones too (up to the
+    /// kernel's approximate per-CPU RSS counting).
     pub peak_rss_mib: Option<f64>,
 }
 
@@ -132,8 +133,12 @@ mod tests {
             assert!(x.ms_per_step_median <= x.ms_per_step_max);
             assert!(x.ms_first_step > 0.0);
         }
+        // Only presence and sign: the kernel's VmHWM is max(hiwater, current RSS)
+        // and current RSS comes from per-CPU counters that are read approximately,
+        // so two readings in a multi-threaded test process need not be ordered
+        // (CI saw the second below the first).
         if cfg!(target_os = "linux") {
-            assert!(r[1].peak_rss_mib.unwrap() >= r[0].peak_rss_mib.unwrap());
+            assert!(r.iter().all(|x| x.peak_rss_mib.is_some_and(|m| m > 0.0)));
         }
         assert!(bench_train(&spec, &[0], 1, plan, &Device::Cpu).is_err());
     }
