@@ -40,6 +40,7 @@ impl Img {
         let encoding = match self.enc {
             "auto" => E::Unspecified as i32,
             "png" => E::Png as i32,
+            "jpeg" => E::Jpeg as i32,
             "tiff_f32" => E::TiffF32 as i32,
             "raw_u16" => E::RawU16 as i32,
             "raw_f32" => E::RawF32 as i32,
@@ -165,6 +166,10 @@ fn cases(tiff: &[u8]) -> Vec<Case> {
     corrupt.extend_from_slice(b"this is not a chunk stream at all");
     let c = |name, depth: Option<Img>, status, needle| Case { name, depth, status, needle, ..Case::default() };
     let ones = |n: usize| f32s(n, 1.0);
+    // The fuzz finding of docs/fuzzing.md: bytes 5.. of the corpus file are the
+    // image. Its size was unreadable to a generic probe but not to the JPEG
+    // decoder, which decoded 76 MP before the fix.
+    let jpeg_76mp = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/corpus/image_decode/regress-jpeg-76mp-header-unread")).unwrap()[5..].to_vec();
     vec![
         c("garbage bytes", d(auto(b"not an image".to_vec())), 400, "unknown magic bytes"),
         c("corrupt PNG", d(auto(corrupt)), 400, "cannot decode 16-bit PNG depth"),
@@ -174,6 +179,7 @@ fn cases(tiff: &[u8]) -> Vec<Case> {
         c("RGBA depth PNG", d(auto(rgba)), 400, "colour type"),
         c("JPEG depth", d(auto(jpeg.into_inner())), 400, "JPEG cannot carry depth"),
         Case { rgb: d(auto(small_rgb)), ..c("RGB/depth size mismatch", good(), 400, "they must match") },
+        Case { rgb: d(raw("jpeg", 0, 0, jpeg_76mp)), ..c("JPEG declaring 76 MP behind a bad marker", good(), 400, "76462640 pixels, the limit is") },
         Case { rgb: d(auto(png16.clone())), ..c("16-bit grey PNG as RGB", good(), 400, "16-bit greyscale, which is a depth image") },
         c("multi-page TIFF depth", d(auto(two_page_tiff)), 400, "more than one page"),
         c("declared size not the decoded one", d(raw("auto", 320, 240, tiff.to_vec())), 400, "declared 320x240 but decodes to 640x480"),

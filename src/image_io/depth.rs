@@ -48,6 +48,33 @@ pub fn decode_depth(bytes: &[u8], encoding: DepthEncoding, depth_scale: f32) -> 
     }
 }
 
+/// Width and height of an encoded depth image as the decoder that
+/// [`decode_depth`] would use reads them from the header, without decoding any
+/// sample; `None` for raw buffers. See [`super::rgb_dimensions`] for why this
+/// is the decoder's own parser.
+pub fn depth_dimensions(bytes: &[u8], encoding: DepthEncoding) -> Result<Option<(usize, usize)>> {
+    let png = |b| super::header_dimensions(b, image::ImageFormat::Png, "16-bit PNG depth");
+    let tiff = |b: &[u8]| {
+        let err = |e: tiff::TiffError| Error::decode("TIFF depth", e);
+        let (w, h) = Decoder::new(Cursor::new(b))
+            .map_err(err)?
+            .dimensions()
+            .map_err(err)?;
+        Ok((w as usize, h as usize))
+    };
+    match encoding {
+        DepthEncoding::RawU16 { .. } | DepthEncoding::RawF32 { .. } => Ok(None),
+        DepthEncoding::Png16 => png(bytes).map(Some),
+        DepthEncoding::TiffF32 => tiff(bytes).map(Some),
+        // Auto's refusals (JPEG, unknown bytes) are decode_depth's to word.
+        DepthEncoding::Auto => match sniff(bytes) {
+            Some(Magic::Png) => png(bytes).map(Some),
+            Some(Magic::Tiff) => tiff(bytes).map(Some),
+            _ => Ok(None),
+        },
+    }
+}
+
 /// Integer depth is useless without a sensible scale; catch a zero/NaN scale early.
 fn check_scale(depth_scale: f32) -> Result<()> {
     if depth_scale.is_finite() && depth_scale > 0.0 {

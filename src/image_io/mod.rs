@@ -12,7 +12,7 @@ use std::path::Path;
 use crate::error::{Error, Result};
 use crate::map::Map2;
 
-pub use depth::decode_depth;
+pub use depth::{decode_depth, depth_dimensions};
 
 /// An 8-bit RGB image, row-major, interleaved (`data[(row * width + col) * 3 + channel]`).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -99,13 +99,10 @@ pub(crate) fn sniff(bytes: &[u8]) -> Option<Magic> {
     }
 }
 
-/// Decodes a colour image to RGB8.
-pub fn decode_rgb(bytes: &[u8], encoding: RgbEncoding) -> Result<RgbImage> {
-    let format = match encoding {
-        RgbEncoding::Raw { width, height } => {
-            return RgbImage::new(width, height, bytes.to_vec())
-                .map_err(|e| Error::decode("raw RGB image", e));
-        }
+/// The container format `decode_rgb` decodes `bytes` with; `None` for raw RGB.
+fn rgb_format(bytes: &[u8], encoding: RgbEncoding) -> Result<Option<image::ImageFormat>> {
+    Ok(Some(match encoding {
+        RgbEncoding::Raw { .. } => return Ok(None),
         RgbEncoding::Png => image::ImageFormat::Png,
         RgbEncoding::Jpeg => image::ImageFormat::Jpeg,
         RgbEncoding::Auto => match sniff(bytes) {
@@ -124,7 +121,40 @@ pub fn decode_rgb(bytes: &[u8], encoding: RgbEncoding) -> Result<RgbImage> {
                 ))
             }
         },
+    }))
+}
+
+/// Width and height of an encoded colour image as the decoder that
+/// [`decode_rgb`] would use reads them from the header, without decoding any
+/// pixel; `None` for raw buffers (their size is given, not read). The request
+/// path checks its pixel limit with this, so it must be the same parser as the
+/// decoder's: a generic format guess can fail on bytes the explicit decoder
+/// accepts, which once let a 752-byte "JPEG" declaring 76 MP past the limit.
+pub fn rgb_dimensions(bytes: &[u8], encoding: RgbEncoding) -> Result<Option<(usize, usize)>> {
+    let Some(format) = rgb_format(bytes, encoding)? else {
+        return Ok(None);
     };
+    header_dimensions(bytes, format, &format!("{format:?} RGB image")).map(Some)
+}
+
+fn header_dimensions(
+    bytes: &[u8],
+    format: image::ImageFormat,
+    what: &str,
+) -> Result<(usize, usize)> {
+    let (w, h) = image::ImageReader::with_format(std::io::Cursor::new(bytes), format)
+        .into_dimensions()
+        .map_err(|e| Error::decode(what, e))?;
+    Ok((w as usize, h as usize))
+}
+
+/// Decodes a colour image to RGB8.
+pub fn decode_rgb(bytes: &[u8], encoding: RgbEncoding) -> Result<RgbImage> {
+    if let RgbEncoding::Raw { width, height } = encoding {
+        return RgbImage::new(width, height, bytes.to_vec())
+            .map_err(|e| Error::decode("raw RGB image", e));
+    }
+    let format = rgb_format(bytes, encoding)?.expect("raw handled above");
     let what = format!("{format:?} RGB image");
     let img =
         image::load_from_memory_with_format(bytes, format).map_err(|e| Error::decode(&what, e))?;

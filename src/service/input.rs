@@ -1,14 +1,14 @@
 //! What a detect request carries, transport-neutral, and the decoding of its
 //! images into a [`Frame`] (run on the blocking pool by the request path).
 
-use std::io::Cursor;
-
 use tokio::time::Instant;
 
 use super::errors::ServiceError;
 use super::request::ServiceLimits;
 use crate::geometry::CameraProfile;
-use crate::image_io::{decode_depth, decode_rgb, DepthEncoding, Frame, RgbEncoding};
+use crate::image_io::{
+    decode_depth, decode_rgb, depth_dimensions, rgb_dimensions, DepthEncoding, Frame, RgbEncoding,
+};
 use crate::preprocess::InputGeometry;
 
 /// How an image's bytes are encoded (the proto's `ImageEncoding`).
@@ -159,19 +159,26 @@ pub struct DetectInput {
     pub protocol: &'static str,
 }
 
-/// Width times height as declared by the encoding or the file header; `None`
-/// when the header cannot be read (decoding then reports why).
-pub(crate) fn declared_pixels(img: &ImageInput) -> Option<u64> {
+/// Width times height as declared by the encoding or read from the header by
+/// the decoder that will decode it. A header that decoder cannot read is
+/// refused here with its reason (decoding would fail on it the same way).
+fn declared_pixels(img: &ImageInput, slot: Slot) -> Result<u64, ServiceError> {
     if let Some((w, h)) = img.encoding.raw_dims() {
         // Saturating: a declared size whose product overflows is over any limit.
-        return Some((w as u64).saturating_mul(h as u64));
+        return Ok((w as u64).saturating_mul(h as u64));
     }
-    let (w, h) = image::ImageReader::new(Cursor::new(&img.bytes))
-        .with_guessed_format()
-        .ok()?
-        .into_dimensions()
-        .ok()?;
-    Some(u64::from(w) * u64::from(h))
+    let dims = match slot {
+        Slot::Rgb => rgb_dimensions(&img.bytes, img.encoding.rgb()?)?,
+        Slot::Depth => depth_dimensions(&img.bytes, img.encoding.depth()?)?,
+    };
+    Ok(dims.map_or(0, |(w, h)| (w as u64).saturating_mul(h as u64)))
+}
+
+/// Which field of the request an image came in.
+#[derive(Clone, Copy, Debug)]
+enum Slot {
+    Rgb,
+    Depth,
 }
 
 pub(crate) fn decode(
@@ -208,7 +215,8 @@ pub(crate) fn decode(
 }
 
 /// The request's size limits on its images, checked before any decoding: the
-/// bytes of both together, and each one's pixels as its header declares them.
+/// bytes of both together, and each one's pixels as its header declares them
+/// (an unreadable header is refused here, so nothing is decoded unchecked).
 pub(crate) fn check_image_limits(
     lim: &ServiceLimits,
     rgb: Option<&ImageInput>,
@@ -225,15 +233,14 @@ pub(crate) fn check_image_limits(
             lim.max_body_bytes
         )));
     }
-    for (what, img) in [("rgb", rgb), ("depth", depth)] {
-        if let Some((0, _) | (_, 0)) = img.and_then(|i| i.encoding.raw_dims()) {
+    for (what, slot, img) in [("rgb", Slot::Rgb, rgb), ("depth", Slot::Depth, depth)] {
+        let Some(img) = img else { continue };
+        if let Some((0, _) | (_, 0)) = img.encoding.raw_dims() {
             return Err(ServiceError::invalid(format!(
                 "the {what} image: raw encodings need a non-zero width and height"
             )));
         }
-        let Some(px) = img.and_then(declared_pixels) else {
-            continue;
-        };
+        let px = declared_pixels(img, slot)?;
         if px > lim.max_image_pixels {
             return Err(ServiceError::invalid(format!(
                 "the {what} image has {px} pixels, the limit is {}",
@@ -274,4 +281,63 @@ pub(crate) fn roi_geometry(r: Roi, (w, h): (usize, usize)) -> Result<InputGeomet
         width: rw,
         height: rh,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The image_decode fuzz finding (docs/fuzzing.md): a JPEG whose marker
+    /// after SOI is corrupt, so a generic format guess cannot read its size,
+    /// while the JPEG decoder reads 2056 x 37190 and used to decode all of it.
+    #[test]
+    fn a_jpeg_over_the_pixel_limit_is_refused_before_decoding_even_if_a_generic_probe_cannot_read_it(
+    ) {
+        let file = include_bytes!("../../fuzz/corpus/image_decode/regress-jpeg-76mp-header-unread");
+        let bytes = file[5..].to_vec();
+        let lim = ServiceLimits::default();
+        for encoding in [ImageEncoding::Jpeg, ImageEncoding::Auto] {
+            let img = ImageInput::new(bytes.clone(), encoding);
+            let e = check_image_limits(&lim, Some(&img), None)
+                .unwrap_err()
+                .to_string();
+            let want = match encoding {
+                ImageEncoding::Jpeg => "76462640 pixels, the limit is",
+                // Not JPEG's magic (FF D8 FF), so Auto refuses it by name.
+                _ => "unknown magic bytes",
+            };
+            assert!(e.contains(want), "{encoding:?}: {e}");
+        }
+        // Under a limit it fits, the same bytes pass the check and decode.
+        let big = ServiceLimits {
+            max_image_pixels: 80_000_000,
+            ..lim
+        };
+        let img = ImageInput::new(bytes, ImageEncoding::Jpeg);
+        assert!(check_image_limits(&big, Some(&img), None).is_ok());
+    }
+
+    #[test]
+    fn an_unreadable_header_is_refused_by_the_limit_check_with_the_decoders_reason() {
+        let lim = ServiceLimits::default();
+        let png = ImageInput::new(b"\x89PNG\r\n\x1a\nnot chunks".to_vec(), ImageEncoding::Auto);
+        let e = check_image_limits(&lim, None, Some(&png))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("16-bit PNG depth"), "{e}");
+        let tiff = ImageInput::new(b"II*\0\xff\xff\xff\x7f".to_vec(), ImageEncoding::Auto);
+        let e = check_image_limits(&lim, None, Some(&tiff))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("TIFF depth"), "{e}");
+        // Raw buffers have no header; their given size is what is checked.
+        let raw = ImageInput::new(
+            vec![0; 8],
+            ImageEncoding::RawU16 {
+                width: 2,
+                height: 2,
+            },
+        );
+        assert!(check_image_limits(&lim, None, Some(&raw)).is_ok());
+    }
 }
