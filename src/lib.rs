@@ -6,6 +6,7 @@
 
 pub mod alloc;
 pub mod bench;
+pub mod calibration;
 pub mod cli;
 pub mod config;
 pub mod data;

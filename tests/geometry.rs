@@ -80,6 +80,7 @@ fn tilted_profile(distortion: Option<Distortion>) -> CameraProfile {
             min: [0.0, -0.6, -0.05],
             max: [1.0, 0.6, 0.5],
         }),
+        roi: None,
     }
 }
 

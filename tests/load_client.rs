@@ -72,6 +72,12 @@ impl GraspDetector for Dummy {
     ) -> Result<Response<PutCameraResponse>, Status> {
         Err(Status::unimplemented("not in the dummy"))
     }
+    async fn import_camera(
+        &self,
+        _: Request<ImportCameraRequest>,
+    ) -> Result<Response<ImportCameraResponse>, Status> {
+        Err(Status::unimplemented("not in the dummy"))
+    }
     async fn delete_camera(
         &self,
         _: Request<DeleteCameraRequest>,

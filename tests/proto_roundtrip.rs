@@ -84,6 +84,16 @@ impl GraspDetector for Dummy {
         }))
     }
 
+    async fn import_camera(
+        &self,
+        r: Request<ImportCameraRequest>,
+    ) -> Result<Response<ImportCameraResponse>, Status> {
+        Err(Status::unimplemented(format!(
+            "the protocol test server imports nothing ({})",
+            r.get_ref().id
+        )))
+    }
+
     async fn delete_camera(
         &self,
         _: Request<DeleteCameraRequest>,

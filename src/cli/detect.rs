@@ -7,7 +7,7 @@ use clap::Args;
 
 use super::{Format, ModelArgs};
 use crate::error::{Error, Result};
-use crate::geometry::CameraProfile;
+use crate::geometry::{detection_region, CameraProfile};
 use crate::image_io::{read_depth_file, read_rgb_file, Frame};
 use crate::output::DetectOutput;
 use crate::pipeline::Detector;
@@ -29,9 +29,10 @@ pub struct DetectArgs {
     /// Camera profile (TOML): adds robot-frame poses.
     #[arg(long)]
     pub camera: Option<PathBuf>,
-    /// How the network input is cut from the frame.
-    #[arg(long, value_enum, default_value = "crop")]
-    pub geometry: GeometryArg,
+    /// How the network input is cut from the frame. Default: the camera
+    /// profile's `roi` when --camera has one, else the centre crop.
+    #[arg(long, value_enum)]
+    pub geometry: Option<GeometryArg>,
     /// Region of interest `x,y,width,height` (original pixels) for --geometry roi.
     #[arg(long)]
     pub roi: Option<String>,
@@ -85,10 +86,17 @@ pub fn run(a: DetectArgs) -> Result<()> {
     };
     let frame = Frame::new(rgb, depth)?;
     let (width, height) = frame_size(&frame);
-    let geometry = match a.geometry {
-        GeometryArg::Crop => InputGeometry::CenterCrop,
-        GeometryArg::Resize => InputGeometry::Resize,
-        GeometryArg::Roi => parse_roi(a.roi.as_deref())?,
+    let camera_roi = camera.as_ref().map(detection_region).transpose()?.flatten();
+    let geometry = match (a.geometry, camera_roi) {
+        (Some(GeometryArg::Crop), _) | (None, None) => InputGeometry::CenterCrop,
+        (Some(GeometryArg::Resize), _) => InputGeometry::Resize,
+        (Some(GeometryArg::Roi), _) => parse_roi(a.roi.as_deref())?,
+        (None, Some([x, y, w, h])) => InputGeometry::Roi {
+            x: x as usize,
+            y: y as usize,
+            width: w as usize,
+            height: h as usize,
+        },
     };
 
     let detector = Detector::load_source(spec.clone(), card.clone(), &weights, Device::Cpu)?;

@@ -4,6 +4,7 @@
 
 mod agree;
 mod bench;
+mod camera;
 mod detect;
 mod eval;
 mod forward;
@@ -62,6 +63,9 @@ enum Command {
     /// Time network forwards, per-layer costs and the work around them.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Import camera profiles from ROS / OpenCV / RealSense / hand-eye calibration files, or export them.
+    #[command(subcommand)]
+    Camera(camera::CameraCommand),
 }
 
 /// Output format of the reporting commands.
@@ -74,6 +78,9 @@ pub enum Format {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Serve(_)) {
+        quiet_on_closed_pipe();
+    }
     // `serve` sets logging up from its configuration once that is loaded.
     if !matches!(cli.command, Command::Serve(_)) {
         let level = std::env::var("GRASPD_LOG").unwrap_or_else(|_| "warn".into());
@@ -95,6 +102,7 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Token(a) => token::run(a),
         Command::Bench(c) => bench::run(c),
+        Command::Camera(c) => camera::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -102,6 +110,19 @@ pub fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(exit_code(&e))
         }
+    }
+}
+
+/// `graspd model-info --format json | head` must end quietly when `head`
+/// closes the pipe. Rust ignores SIGPIPE, so the write fails and `println!`
+/// panics; restoring the default action ends the process the way other Unix
+/// tools end there. Not for `serve`, whose sockets' EPIPE must stay an error.
+fn quiet_on_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to SIG_DFL installs no handler
+    // and runs before any other thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

@@ -8,6 +8,7 @@ pub mod depth;
 pub mod distortion;
 pub mod pose;
 pub mod profile;
+pub mod roi;
 
 pub use camera::{Intrinsics, PinholeCamera};
 pub use depth::{depth_from_u16, window_median};
@@ -17,3 +18,4 @@ pub use pose::{
     GraspPose, GraspPoseResult,
 };
 pub use profile::{CameraProfile, Extrinsics, Gripper, Workspace};
+pub use roi::{detection_region, ProfileRoi, RoiSource};

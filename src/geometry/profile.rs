@@ -51,6 +51,11 @@ pub struct CameraProfile {
     pub gripper: Gripper,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub workspace: Option<Workspace>,
+    /// Where grasps are searched for when a request names this camera and no
+    /// ROI: `[x, y, width, height]`, or `"workspace"` (the workspace box
+    /// projected into the image). Absent: the server's geometry (centre crop).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roi: Option<super::roi::ProfileRoi>,
 }
 
 /// Exactly one of `translation` + `rotation_xyzw`, or `matrix` (row-major 4x4,
@@ -349,6 +354,7 @@ impl CameraProfile {
                 )));
             }
         }
+        super::roi::detection_region(self)?;
         Ok(())
     }
 

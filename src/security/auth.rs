@@ -233,7 +233,7 @@ pub fn grpc_need(path: &str) -> Need {
     }
     match path.rsplit('/').next().unwrap_or("") {
         "Detect" | "DetectStream" | "ModelInfer" | "ModelStreamInfer" => Need::Scope(Scope::Detect),
-        "PutCamera" | "DeleteCamera" => Need::Scope(Scope::Admin),
+        "PutCamera" | "ImportCamera" | "DeleteCamera" => Need::Scope(Scope::Admin),
         _ => Need::Token,
     }
 }
@@ -404,6 +404,10 @@ mod tests {
         );
         assert_eq!(
             grpc_need("/graspd.v1.GraspDetector/PutCamera"),
+            Need::Scope(Scope::Admin)
+        );
+        assert_eq!(
+            grpc_need("/graspd.v1.GraspDetector/ImportCamera"),
             Need::Scope(Scope::Admin)
         );
         assert_eq!(grpc_need("/graspd.v1.GraspDetector/GetModel"), Need::Token);

@@ -4,6 +4,7 @@
 use crate::geometry::pose::GraspPose as CorePose;
 use crate::geometry::profile::{Extrinsics, Gripper, Workspace};
 use crate::geometry::{camera::Intrinsics, distortion::Distortion, CameraProfile};
+use crate::geometry::{ProfileRoi, RoiSource};
 use crate::pipeline::Detection;
 use crate::proto::v1 as pb;
 use crate::service::{DetectInput, DetectOutcome, ImageEncoding, ImageInput, Roi, ServiceError};
@@ -197,6 +198,11 @@ pub fn camera_to_proto(c: &CameraProfile) -> pb::CameraProfile {
             min: Some(vec3(w.min)),
             max: Some(vec3(w.max)),
         }),
+        roi: match c.roi {
+            Some(ProfileRoi::Rect(r)) => r.to_vec(),
+            _ => Vec::new(),
+        },
+        roi_from_workspace: matches!(c.roi, Some(ProfileRoi::Derived(RoiSource::Workspace))),
         depth_window_px: c.depth_window_px,
         description: c.description.clone().unwrap_or_default(),
     }
@@ -250,5 +256,21 @@ pub fn camera_from_proto(c: pb::CameraProfile) -> Result<CameraProfile, ServiceE
             min: arr3(w.min),
             max: arr3(w.max),
         }),
+        roi: match (c.roi.as_slice(), c.roi_from_workspace) {
+            ([], false) => None,
+            ([], true) => Some(ProfileRoi::Derived(RoiSource::Workspace)),
+            (&[x, y, w, h], false) => Some(ProfileRoi::Rect([x, y, w, h])),
+            (r, false) => {
+                return Err(ServiceError::invalid(format!(
+                    "camera.roi has {} values, expected 4 (x, y, width, height)",
+                    r.len()
+                )))
+            }
+            (_, true) => {
+                return Err(ServiceError::invalid(
+                    "camera.roi and camera.roi_from_workspace are exclusive",
+                ))
+            }
+        },
     })
 }

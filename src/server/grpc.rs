@@ -10,10 +10,12 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::convert::{camera_from_proto, camera_to_proto, detect_input, detect_response};
 use super::AppState;
+use crate::calibration::ImportOptions;
+use crate::geometry::Gripper;
 use crate::proto::v1 as pb;
 use crate::proto::v1::grasp_detector_server::GraspDetector;
 use crate::security::{Access, Scope};
-use crate::service::{DetectService, ServiceError};
+use crate::service::{CameraImport, DetectService, ServiceError};
 
 pub struct Grpc {
     state: AppState,
@@ -264,6 +266,42 @@ impl GraspDetector for Grpc {
         }
         .await;
         self.finish("PutCamera", t0, res).map(Response::new)
+    }
+
+    async fn import_camera(
+        &self,
+        r: Request<pb::ImportCameraRequest>,
+    ) -> Result<Response<pb::ImportCameraResponse>, Status> {
+        let t0 = Instant::now();
+        let res = async {
+            let r = r.into_inner();
+            let text = |s: String| (!s.is_empty()).then_some(s);
+            let req = CameraImport {
+                intrinsics: text(r.intrinsics),
+                intrinsics_format: text(r.intrinsics_format),
+                extrinsics: text(r.extrinsics),
+                extrinsics_format: text(r.extrinsics_format),
+                options: ImportOptions {
+                    depth_scale: r.depth_scale,
+                    gripper: r.gripper.map(|g| Gripper {
+                        max_opening_m: g.max_opening_m,
+                        jaw_length_m: g.jaw_length_m,
+                        min_opening_m: g.min_opening_m,
+                    }),
+                    robot_frame_id: text(r.robot_frame_id),
+                    frame_id: text(r.frame_id),
+                    description: text(r.description),
+                },
+            };
+            let out = self.state.svc.import_camera(r.id, req).await?;
+            Ok(pb::ImportCameraResponse {
+                camera: Some(camera_to_proto(&out.profile)),
+                created: out.created,
+                notes: out.notes,
+            })
+        }
+        .await;
+        self.finish("ImportCamera", t0, res).map(Response::new)
     }
 
     async fn delete_camera(

@@ -12,6 +12,8 @@ use base64::Engine as _;
 use serde::Deserialize;
 use tokio::time::{Duration, Instant};
 
+mod camera_import;
+
 use super::AppState;
 use crate::geometry::CameraProfile;
 use crate::render;
@@ -402,14 +404,24 @@ async fn put_camera(State(s): State<AppState>, Path(id): Path<String>, req: Requ
             .get(header::CONTENT_TYPE)
             .and_then(|v| v.to_str().ok())
             .unwrap_or("");
-        if !ctype.to_ascii_lowercase().starts_with("application/json") {
+        let ctype = ctype.to_ascii_lowercase();
+        if camera_import::is_calibration_type(&ctype) {
+            let query = req.uri().query().map(str::to_string);
+            let bytes = read_body(req.into_body(), s.max_body_bytes).await?;
+            return camera_import::from_file(&s, id, query.as_deref(), &bytes).await;
+        }
+        if !ctype.starts_with("application/json") {
             return Err(ApiError::unsupported(format!(
-                "content type {ctype:?}: camera profiles are application/json"
+                "content type {ctype:?}: camera profiles are application/json; calibration \
+                 files are application/yaml, application/xml or text/plain with ?format="
             )));
         }
         let bytes = read_body(req.into_body(), s.max_body_bytes).await?;
         let mut v: serde_json::Value = serde_json::from_slice(&bytes)
             .map_err(|e| ServiceError::invalid(format!("malformed JSON: {e}")))?;
+        if v.get("import").is_some() {
+            return camera_import::from_json(&s, id, v).await;
+        }
         let obj = v
             .as_object_mut()
             .ok_or_else(|| ServiceError::invalid("a camera profile is a JSON object"))?;

@@ -2,6 +2,7 @@
 //! (built on it) the gRPC and HTTP front ends.
 
 pub mod backend;
+mod camera_import;
 pub mod cameras;
 pub mod engine;
 pub mod errors;
@@ -16,6 +17,7 @@ mod types;
 mod worker;
 
 pub use backend::DetectorBackend;
+pub use camera_import::{CameraImport, ImportOutcome};
 pub use cameras::CameraRegistry;
 pub use engine::{
     BatchBackend, Done, DrainReport, EngineConfig, EngineError, EngineHandle, EngineState,

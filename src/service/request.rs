@@ -18,10 +18,10 @@ use super::errors::ServiceError;
 use super::input::{check_image_limits, decode, roi_geometry};
 use super::metrics::Metrics;
 use super::rate_limit::ClientRateLimit;
-use super::{DetectInput, DetectOutcome, ImageInput, Timings};
+use super::{DetectInput, DetectOutcome, ImageInput, Roi, Timings};
 use super::{DrainReport, EngineConfig, EngineHandle, SubmitOptions};
 use crate::config::Config;
-use crate::geometry::CameraProfile;
+use crate::geometry::{detection_region, CameraProfile};
 use crate::model::{ModelCard, ModelSpec};
 use crate::pipeline::{attach_poses, Detector};
 use crate::postprocess::{detect_grasps, post_process_maps, PostConfig};
@@ -304,10 +304,22 @@ impl DetectService {
         self.check_sizes(req.rgb.as_ref(), req.depth.as_ref())?;
 
         let (spec, geometry) = (i.spec.clone(), lim.geometry);
+        // A request's own ROI wins; else the camera's region; else the server's.
+        let camera_roi = camera
+            .as_deref()
+            .map(detection_region)
+            .transpose()?
+            .flatten()
+            .map(|[x, y, width, height]| Roi {
+                x,
+                y,
+                width,
+                height,
+            });
         let (rgb, depth, roi, cam) = (req.rgb, req.depth, req.roi, camera.clone());
         let (frame, pre) = tokio::task::spawn_blocking(move || {
             let frame = decode(rgb, depth, depth_scale as f32, cam.as_deref())?;
-            let geometry = match roi {
+            let geometry = match roi.or(camera_roi) {
                 Some(r) => roi_geometry(r, frame.size())?,
                 None => geometry,
             };
