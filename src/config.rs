@@ -186,12 +186,22 @@ impl Default for LimitsConfig {
 pub struct CamerasConfig {
     /// Camera profiles (`*.toml`), loaded at start and written by the API.
     pub dir: PathBuf,
+    /// Refuse camera writes (409 / FAILED_PRECONDITION): for replicas that
+    /// share profiles from a ConfigMap, where a write would reach one pod only.
+    pub read_only: bool,
+    /// How often the directory is re-read, so that files changed outside the
+    /// server (a ConfigMap update) are served without a restart; 0 turns the
+    /// watch off. A file that fails to parse is refused and logged, and the
+    /// profile it held stays as it was.
+    pub watch_poll_ms: u64,
 }
 
 impl Default for CamerasConfig {
     fn default() -> Self {
         CamerasConfig {
             dir: PathBuf::from("config/cameras"),
+            read_only: false,
+            watch_poll_ms: 2000,
         }
     }
 }
@@ -438,6 +448,12 @@ impl Config {
         }
         if self.cameras.dir.as_os_str().is_empty() {
             bad.push("cameras.dir is empty".into());
+        }
+        let poll = self.cameras.watch_poll_ms;
+        if poll > 0 && !(100..=3_600_000).contains(&poll) {
+            bad.push(format!(
+                "cameras.watch_poll_ms must be 0 (off) or 100..=3600000, got {poll}"
+            ));
         }
         const LEVELS: [&str; 6] = ["trace", "debug", "info", "warn", "error", "off"];
         let level = self.logging.level.trim().to_ascii_lowercase();

@@ -271,3 +271,21 @@ fn a_closed_stdout_ends_commands_quietly() {
         out.status
     );
 }
+
+#[test]
+fn the_shipped_camera_configmap_is_what_the_command_makes() {
+    let out = ok(graspd(&["camera", "configmap", "--dir", &cameras_dir()]));
+    let made = String::from_utf8(out.stdout).unwrap();
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/k8s/cameras-configmap.yaml"
+    ))
+    .unwrap();
+    // The header names the directory it was made from; the rest must match.
+    let body = |s: &str| s.lines().skip(3).collect::<Vec<_>>().join("\n");
+    assert_eq!(
+        body(&made),
+        body(&shipped),
+        "regenerate deploy/k8s/cameras-configmap.yaml"
+    );
+}

@@ -88,6 +88,7 @@ fn validation_names_each_bad_key_with_its_range() {
     cfg.batching.max_batch_size = 0;
     cfg.limits.default_top_k = 500;
     cfg.logging.level = "inf".into();
+    cfg.cameras.watch_poll_ms = 20;
     let m = cfg.validate().unwrap_err().to_string();
     assert!(
         m.contains("batching.max_batch_size must be 1..=64, got 0"),
@@ -98,7 +99,11 @@ fn validation_names_each_bad_key_with_its_range() {
         "{m}"
     );
     assert!(m.contains("logging.level 'inf' is not one of"), "{m}");
-    assert_eq!(m.lines().count(), 3, "{m}");
+    assert!(
+        m.contains("cameras.watch_poll_ms must be 0 (off) or 100..=3600000, got 20"),
+        "{m}"
+    );
+    assert_eq!(m.lines().count(), 4, "{m}");
 
     let mut cfg = Config::default();
     cfg.batching.max_wait_ms = f64::NAN;
@@ -301,6 +306,8 @@ fn every_key_is_settable_from_the_environment_and_round_trips() {
     full.security.rate_limit_burst = 7;
     full.security.insecure = true;
     full.security.reload_poll_ms = 500;
+    full.cameras.read_only = true;
+    full.cameras.watch_poll_ms = 750;
     full.validate().unwrap();
     let text = full.to_toml();
     assert_eq!(Config::from_toml_str(&text).unwrap(), full);

@@ -5,7 +5,7 @@
 #     Kubernetes release; unknown fields fail);
 #  3. the ConfigMap's graspd.toml parses and uses only keys graspd knows, every
 #     GRASPD_<SECTION>_<KEY> in the Dockerfile and Deployment names a real key,
-#     and the ConfigMap's camera profile is byte-identical to config/cameras/;
+#     and the camera ConfigMap's profiles are byte-identical to config/cameras/;
 #  4. self-test: a manifest with a typo must be rejected, so a validator that
 #     silently passes everything is caught.
 # Needs network once to install the two tools from PyPI (pip caches them).
@@ -46,9 +46,10 @@ for path, text in texts.items():
     for name in re.findall(r"\bGRASPD_[A-Z0-9_]+\b", text):
         if name not in env_names:
             problems.append(f"{path}: {name} is not a config key")
-for name, body in cm.items():
-    if name == "graspd.toml":
-        continue
+cams = yaml.safe_load((root / "deploy/k8s/cameras-configmap.yaml").read_text())["data"]
+if cfg.get("cameras", {}).get("read_only") is not True:
+    problems.append("configmap graspd.toml: replicas share profiles, so [cameras] read_only must be true")
+for name, body in cams.items():
     shipped = root / "config/cameras" / name
     if not shipped.exists() or shipped.read_text() != body:
         problems.append(f"configmap {name} differs from {shipped}")
@@ -57,7 +58,7 @@ for p in problems:
     print("FAIL", p)
 if problems:
     sys.exit(1)
-print(f"ok ({len(keys)} known keys, {len(cm) - 1} camera profile(s))")
+print(f"ok ({len(keys)} known keys, {len(cams)} camera profile(s))")
 PY
 
 echo "== self-test: a broken manifest must fail"

@@ -33,32 +33,6 @@ spec:
         fsGroup: 10001
         seccompProfile:
           type: RuntimeDefault
-      initContainers:
-        # The camera API writes profiles; a ConfigMap volume is read-only, so the
-        # shipped profiles are copied into a writable volume first.
-        - name: seed-cameras
-          image: graspd:0.1.0
-          imagePullPolicy: IfNotPresent
-          command: ["/bin/bash", "-c", "cp -n /seed/cameras/*.toml /var/lib/graspd/cameras/"]
-          securityContext:
-            allowPrivilegeEscalation: false
-            readOnlyRootFilesystem: true
-            capabilities:
-              drop: ["ALL"]
-          volumeMounts:
-            - name: config
-              mountPath: /seed/cameras/realsense-d435.toml
-              subPath: realsense-d435.toml
-              readOnly: true
-            - name: cameras
-              mountPath: /var/lib/graspd/cameras
-          resources:
-            requests:
-              cpu: 10m
-              memory: 16Mi
-            limits:
-              cpu: 100m
-              memory: 64Mi
       containers:
         - name: graspd
           image: graspd:0.1.0
@@ -76,14 +50,17 @@ spec:
             - name: GRASPD_BATCHING_MAX_BATCH_SIZE
               value: "8"
             - name: GRASPD_CAMERAS_DIR
-              value: /var/lib/graspd/cameras
+              value: /etc/graspd/cameras
           volumeMounts:
             - name: config
               mountPath: /etc/graspd/graspd.toml
               subPath: graspd.toml
               readOnly: true
+            # A directory mount, not subPath: only directory mounts of a
+            # ConfigMap receive its updates (the kubelet swaps ..data).
             - name: cameras
-              mountPath: /var/lib/graspd/cameras
+              mountPath: /etc/graspd/cameras
+              readOnly: true
             - name: weights
               mountPath: /var/lib/graspd/weights
               readOnly: true
@@ -129,10 +106,11 @@ spec:
         - name: config
           configMap:
             name: graspd-config
-        # Profiles edited through the API survive container restarts; use a
-        # PersistentVolumeClaim here to keep them across pod rescheduling too.
+        # Shared by every replica and watched ([cameras] watch_poll_ms); made by
+        # `graspd camera configmap` (cameras-configmap.yaml).
         - name: cameras
-          emptyDir: {}
+          configMap:
+            name: graspd-cameras
         - name: tmp
           emptyDir:
             sizeLimit: 64Mi

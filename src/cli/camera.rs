@@ -21,6 +21,19 @@ pub enum CameraCommand {
     Import(ImportArgs),
     /// A profile's calibration as ROS or OpenCV files (what import reads).
     Export(ExportArgs),
+    /// A Kubernetes ConfigMap holding every profile of a directory, for
+    /// replicas that watch it read-only (deploy/k8s/cameras-configmap.yaml).
+    Configmap(ConfigmapArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ConfigmapArgs {
+    /// Profile directory (every `*.toml`, validated first).
+    #[arg(long, default_value = "config/cameras")]
+    pub dir: PathBuf,
+    /// The ConfigMap's name.
+    #[arg(long, default_value = "graspd-cameras")]
+    pub name: String,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -93,7 +106,54 @@ pub fn run(c: CameraCommand) -> Result<()> {
     match c {
         CameraCommand::Import(a) => import(a),
         CameraCommand::Export(a) => export(a),
+        CameraCommand::Configmap(a) => configmap(a),
     }
+}
+
+/// Every profile file of the directory, byte for byte, as a ConfigMap key
+/// each (block scalars keep the comments). Files are validated first, so a
+/// ConfigMap that replicas would refuse is never produced.
+fn configmap(a: ConfigmapArgs) -> Result<()> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&a.dir)
+        .map_err(|e| Error::io(&a.dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    paths.sort();
+    CameraProfile::load_dir(&a.dir)?;
+    let mut out = format!(
+        "# Camera profiles for replicas that watch them read-only ([cameras] read_only,\n\
+         # watch_poll_ms). Made by `graspd camera configmap --dir {dir} --name {name}`;\n\
+         # regenerate it after `graspd camera import --out {dir}`.\n\
+         apiVersion: v1\nkind: ConfigMap\nmetadata:\n  name: {name}\n  labels:\n    \
+         app.kubernetes.io/name: graspd\ndata:\n",
+        dir = a.dir.display(),
+        name = a.name
+    );
+    for p in &paths {
+        let text = read(p)?;
+        let key = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        if text
+            .lines()
+            .any(|l| l.starts_with(' ') && l.trim().is_empty())
+            || text.contains('\t')
+        {
+            return Err(Error::invalid(format!(
+                "{}: tabs or whitespace-only lines cannot go into a YAML block scalar",
+                p.display()
+            )));
+        }
+        out.push_str(&format!("  {key}: |\n"));
+        for line in text.lines() {
+            if line.is_empty() {
+                out.push('\n');
+            } else {
+                out.push_str(&format!("    {line}\n"));
+            }
+        }
+    }
+    print!("{out}");
+    Ok(())
 }
 
 fn read(path: &Path) -> Result<String> {

@@ -146,6 +146,8 @@ config_keys!(
     limits.default_deadline_ms,
     limits.max_deadline_ms,
     cameras.dir,
+    cameras.read_only,
+    cameras.watch_poll_ms,
     logging.level,
     logging.format,
     security.tls_cert,

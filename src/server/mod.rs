@@ -5,6 +5,7 @@
 //! balancers stop sending), the engine drains what it already admitted, and only
 //! then do the transports stop, so no admitted request loses its answer.
 
+mod camera_watch;
 mod convert;
 mod grpc;
 mod http;
@@ -129,7 +130,7 @@ pub async fn run(
     let parameters = crate::model::weights::param_count(detector.spec())? as u64;
     let source = weights_source(&config)?;
     let weights_sha256 = source.sha256()?;
-    let cameras = CameraRegistry::load(&config.cameras.dir)?;
+    let cameras = CameraRegistry::load_with(&config.cameras.dir, config.cameras.read_only)?;
     let engine = crate::service::EngineConfig {
         compute_nice: config.server.inference_nice,
         ..config.batching.engine_config()
@@ -255,8 +256,16 @@ pub async fn run(
         })
     };
 
+    let camera_watch = camera_watch::spawn(
+        svc.clone(),
+        Duration::from_millis(config.cameras.watch_poll_ms),
+    );
+
     shutdown.await;
     reloader.abort();
+    if let Some(w) = camera_watch {
+        w.abort();
+    }
     tracing::info!("shutting down: draining");
     warm.abort();
     state.draining.store(true, Ordering::SeqCst);

@@ -24,21 +24,53 @@ pub struct CameraRegistry {
     dir: PathBuf,
     profiles: RwLock<BTreeMap<String, Entry>>,
     writer: Mutex<()>,
+    read_only: bool,
+}
+
+/// What a [`CameraRegistry::reload`] changed.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ReloadReport {
+    pub added: Vec<String>,
+    pub changed: Vec<String>,
+    pub removed: Vec<String>,
+    /// One line per file that was refused (its previous profile, if any, kept).
+    pub refused: Vec<String>,
+}
+
+impl ReloadReport {
+    pub fn changed_anything(&self) -> bool {
+        !(self.added.is_empty() && self.changed.is_empty() && self.removed.is_empty())
+    }
+}
+
+/// `*.toml` files of `dir`, sorted. ConfigMap volumes hold symlinks into a
+/// hidden `..data` directory; `is_file` follows them, and the hidden
+/// directories themselves have no `.toml` extension.
+fn profile_paths(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    paths.sort();
+    Ok(paths)
 }
 
 impl CameraRegistry {
     /// Every `*.toml` profile in `dir` (created if absent); any invalid file or
     /// duplicate id refuses the start with a message naming the file.
     pub fn load(dir: impl Into<PathBuf>) -> Result<CameraRegistry> {
+        Self::load_with(dir, false)
+    }
+
+    /// As [`Self::load`]; `read_only` refuses every put and delete.
+    pub fn load_with(dir: impl Into<PathBuf>, read_only: bool) -> Result<CameraRegistry> {
         let dir = dir.into();
-        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        sweep_stale_temp_files(&dir);
-        let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-            .map_err(|e| Error::io(&dir, e))?
-            .filter_map(|entry| entry.ok().map(|e| e.path()))
-            .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "toml"))
-            .collect();
-        paths.sort();
+        if !read_only {
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            sweep_stale_temp_files(&dir);
+        }
+        let paths = profile_paths(&dir)?;
         let mut profiles = BTreeMap::new();
         for path in paths {
             let p = CameraProfile::load(&path)?;
@@ -62,7 +94,90 @@ impl CameraRegistry {
             dir,
             profiles: RwLock::new(profiles),
             writer: Mutex::new(()),
+            read_only,
         })
+    }
+
+    pub fn read_only(&self) -> bool {
+        self.read_only
+    }
+
+    fn check_writable(&self) -> Result<(), ServiceError> {
+        if self.read_only {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "camera profiles are read-only on this server (cameras.read_only): they come \
+                 from {}, which every replica watches; change the profile there (e.g. the \
+                 ConfigMap that `graspd camera import` produced)",
+                self.dir.display()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Re-reads the directory, so that files changed outside the server are
+    /// served: new and changed files replace what was loaded, removed files'
+    /// profiles go. A file that fails to parse or validate, or repeats another
+    /// file's id, is refused, and the profile it held before (if any) stays.
+    /// Serialised with puts and deletes.
+    pub fn reload(&self) -> ReloadReport {
+        let _w = self.write_lock();
+        let mut report = ReloadReport::default();
+        let paths = match profile_paths(&self.dir) {
+            Ok(p) => p,
+            Err(e) => {
+                // An unreadable directory (a volume being remounted) changes nothing.
+                report.refused.push(e.to_string());
+                return report;
+            }
+        };
+        let mut next: BTreeMap<String, Entry> = BTreeMap::new();
+        {
+            let current = self.read();
+            for path in paths {
+                match CameraProfile::load(&path) {
+                    Ok(p) if next.contains_key(&p.id) => report.refused.push(format!(
+                        "{}: camera id {:?} is already defined by {}",
+                        path.display(),
+                        p.id,
+                        next[&p.id].path.display()
+                    )),
+                    Ok(p) => {
+                        let entry = Entry {
+                            profile: Arc::new(p),
+                            path,
+                        };
+                        next.insert(entry.profile.id.clone(), entry);
+                    }
+                    Err(e) => {
+                        report.refused.push(e.to_string());
+                        let kept = current.iter().find(|(_, e)| e.path == path);
+                        if let Some((id, old)) = kept.filter(|(id, _)| !next.contains_key(*id)) {
+                            let entry = Entry {
+                                profile: Arc::clone(&old.profile),
+                                path,
+                            };
+                            next.insert(id.clone(), entry);
+                        }
+                    }
+                }
+            }
+            for (id, e) in next.iter() {
+                match current.get(id) {
+                    None => report.added.push(id.clone()),
+                    Some(old) if old.profile != e.profile => report.changed.push(id.clone()),
+                    Some(_) => {}
+                }
+            }
+            report.removed = current
+                .keys()
+                .filter(|id| !next.contains_key(*id))
+                .cloned()
+                .collect();
+        }
+        if report.changed_anything() {
+            *self.write() = next;
+        }
+        report
     }
 
     pub fn dir(&self) -> &Path {
@@ -96,6 +211,7 @@ impl CameraRegistry {
     /// profile is validated before anything is written, and written atomically
     /// before it is used, so a refused or crashed put changes nothing.
     pub fn put(&self, id: &str, profile: CameraProfile) -> Result<bool, ServiceError> {
+        self.check_writable()?;
         validate_id(id).map_err(|e| ServiceError::invalid(e.to_string()))?;
         if profile.id != id {
             return Err(ServiceError::invalid(format!(
@@ -125,6 +241,7 @@ impl CameraRegistry {
     }
 
     pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
+        self.check_writable()?;
         let _w = self.write_lock();
         let path = match self.read().get(id) {
             Some(e) => e.path.clone(),
@@ -313,5 +430,61 @@ mod tests {
         let again = CameraRegistry::load(&dir).unwrap();
         assert_eq!(again.len(), 1);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn reload_serves_outside_edits_and_keeps_the_last_good_profile() {
+        let dir = temp_dir("reload");
+        example("cam-a").save_atomic(&dir).unwrap();
+        let reg = CameraRegistry::load_with(&dir, true).unwrap();
+        assert_eq!(reg.reload(), ReloadReport::default(), "nothing changed");
+        // A new file, and an edited one.
+        example("cam-b").save_atomic(&dir).unwrap();
+        let mut a = example("cam-a");
+        a.intrinsics.fx = 600.0;
+        a.save_atomic(&dir).unwrap();
+        let r = reg.reload();
+        assert_eq!(
+            (r.added, r.changed),
+            (vec!["cam-b".to_string()], vec!["cam-a".to_string()])
+        );
+        assert_eq!(reg.get("cam-a").unwrap().intrinsics.fx, 600.0);
+        // A broken edit is refused; the profile that file held stays.
+        std::fs::write(dir.join("cam-a.toml"), "id = \"cam-a\"\nwidth = -3\n").unwrap();
+        let r = reg.reload();
+        assert!(!r.changed_anything(), "{r:?}");
+        assert!(r.refused[0].contains("cam-a.toml"), "{r:?}");
+        assert_eq!(reg.get("cam-a").unwrap().intrinsics.fx, 600.0);
+        // A second file claiming an id is refused; a removed file's profile goes.
+        let mut dup = example("cam-b");
+        dup.description = Some("a copy".into());
+        std::fs::write(dir.join("zz-copy.toml"), dup.to_toml_string().unwrap()).unwrap();
+        std::fs::remove_file(dir.join("cam-a.toml")).unwrap();
+        let r = reg.reload();
+        assert_eq!(r.removed, ["cam-a"]);
+        assert!(
+            r.refused.iter().any(|m| m.contains("already defined")),
+            "{r:?}"
+        );
+        assert_eq!(
+            reg.get("cam-b").unwrap().description,
+            example("cam-b").description
+        );
+    }
+
+    #[test]
+    fn a_read_only_registry_refuses_writes_and_says_where_profiles_come_from() {
+        let dir = temp_dir("read-only");
+        example("cam-a").save_atomic(&dir).unwrap();
+        let reg = CameraRegistry::load_with(&dir, true).unwrap();
+        for e in [
+            reg.put("cam-b", example("cam-b")).unwrap_err(),
+            reg.delete("cam-a").unwrap_err(),
+        ] {
+            assert!(matches!(e, ServiceError::FailedPrecondition(_)), "{e:?}");
+            assert!(e.to_string().contains(dir.to_str().unwrap()), "{e}");
+        }
+        assert_eq!(reg.len(), 1);
+        assert!(!dir.join("cam-b.toml").exists());
     }
 }

@@ -32,6 +32,10 @@ pub enum ServiceError {
     Unauthenticated(String),
     #[error("permission denied: {0}")]
     PermissionDenied(String),
+    /// The request is fine but the server's state refuses it (read-only camera
+    /// profiles): retrying will not help until that state changes.
+    #[error("failed precondition: {0}")]
+    FailedPrecondition(String),
     #[error("deadline exceeded")]
     DeadlineExceeded,
     #[error("unavailable: {0}")]
@@ -66,6 +70,7 @@ impl ServiceError {
             ServiceError::RateLimited { .. } => "rate_limited",
             ServiceError::Unauthenticated(_) => "unauthenticated",
             ServiceError::PermissionDenied(_) => "permission_denied",
+            ServiceError::FailedPrecondition(_) => "failed_precondition",
             ServiceError::DeadlineExceeded => "deadline_exceeded",
             ServiceError::Unavailable(_) => "unavailable",
             ServiceError::Internal(_) => "internal",
@@ -80,6 +85,7 @@ impl ServiceError {
             ServiceError::Overloaded { .. } | ServiceError::RateLimited { .. } => 429,
             ServiceError::Unauthenticated(_) => 401,
             ServiceError::PermissionDenied(_) => 403,
+            ServiceError::FailedPrecondition(_) => 409,
             ServiceError::DeadlineExceeded => 504,
             ServiceError::Unavailable(_) => 503,
             ServiceError::Internal(_) => 500,
@@ -98,6 +104,7 @@ impl ServiceError {
             }
             ServiceError::Unauthenticated(_) => tonic::Code::Unauthenticated,
             ServiceError::PermissionDenied(_) => tonic::Code::PermissionDenied,
+            ServiceError::FailedPrecondition(_) => tonic::Code::FailedPrecondition,
             ServiceError::DeadlineExceeded => tonic::Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => tonic::Code::Unavailable,
             ServiceError::Internal(_) => tonic::Code::Internal,
@@ -223,6 +230,12 @@ mod tests {
                 Code::PermissionDenied,
                 403,
                 "permission_denied",
+            ),
+            (
+                ServiceError::FailedPrecondition("x".into()),
+                Code::FailedPrecondition,
+                409,
+                "failed_precondition",
             ),
             (
                 ServiceError::DeadlineExceeded,
