@@ -114,12 +114,7 @@ pub fn run(c: CameraCommand) -> Result<()> {
 /// each (block scalars keep the comments). Files are validated first, so a
 /// ConfigMap that replicas would refuse is never produced.
 fn configmap(a: ConfigmapArgs) -> Result<()> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&a.dir)
-        .map_err(|e| Error::io(&a.dir, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
+    let paths = CameraProfile::files_in(&a.dir)?;
     CameraProfile::load_dir(&a.dir)?;
     let mut out = format!(
         "# Camera profiles for replicas that watch them read-only ([cameras] read_only,\n\

@@ -212,8 +212,10 @@ impl CameraProfile {
             .map_err(|e| Error::Config(format!("{}: {}", path.display(), strip_prefix(&e))))
     }
 
-    /// Every `*.toml` in `dir`, sorted by file name; duplicate ids are an error.
-    pub fn load_dir(dir: impl AsRef<Path>) -> Result<Vec<Self>> {
+    /// The profile files of `dir`: every `*.toml`, sorted by name. ConfigMap
+    /// volumes hold symlinks into a hidden `..data` directory; `is_file`
+    /// follows them, and the hidden directories have no `.toml` extension.
+    pub fn files_in(dir: impl AsRef<Path>) -> Result<Vec<PathBuf>> {
         let dir = dir.as_ref();
         let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(|e| Error::io(dir, e))?
@@ -221,6 +223,12 @@ impl CameraProfile {
             .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "toml"))
             .collect();
         paths.sort();
+        Ok(paths)
+    }
+
+    /// Every `*.toml` in `dir`, sorted by file name; duplicate ids are an error.
+    pub fn load_dir(dir: impl AsRef<Path>) -> Result<Vec<Self>> {
+        let paths = Self::files_in(dir)?;
         let mut profiles: Vec<(PathBuf, CameraProfile)> = Vec::with_capacity(paths.len());
         for path in paths {
             let p = Self::load(&path)?;

@@ -43,19 +43,6 @@ impl ReloadReport {
     }
 }
 
-/// `*.toml` files of `dir`, sorted. ConfigMap volumes hold symlinks into a
-/// hidden `..data` directory; `is_file` follows them, and the hidden
-/// directories themselves have no `.toml` extension.
-fn profile_paths(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
-    Ok(paths)
-}
-
 impl CameraRegistry {
     /// Every `*.toml` profile in `dir` (created if absent); any invalid file or
     /// duplicate id refuses the start with a message naming the file.
@@ -70,7 +57,7 @@ impl CameraRegistry {
             std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
             sweep_stale_temp_files(&dir);
         }
-        let paths = profile_paths(&dir)?;
+        let paths = CameraProfile::files_in(&dir)?;
         let mut profiles = BTreeMap::new();
         for path in paths {
             let p = CameraProfile::load(&path)?;
@@ -122,7 +109,7 @@ impl CameraRegistry {
     pub fn reload(&self) -> ReloadReport {
         let _w = self.write_lock();
         let mut report = ReloadReport::default();
-        let paths = match profile_paths(&self.dir) {
+        let paths = match CameraProfile::files_in(&self.dir) {
             Ok(p) => p,
             Err(e) => {
                 // An unreadable directory (a volume being remounted) changes nothing.
