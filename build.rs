@@ -6,11 +6,16 @@ use std::path::PathBuf;
 
 use prost::Message;
 
-const PROTO: &str = "proto/graspd/v1/graspd.proto";
+const PROTOS: [&str; 2] = [
+    "proto/graspd/v1/graspd.proto",
+    "proto/inference/grpc_service.proto",
+];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    println!("cargo:rerun-if-changed={PROTO}");
-    let fds = protox::compile([PROTO], ["proto"])?;
+    for p in PROTOS {
+        println!("cargo:rerun-if-changed={p}");
+    }
+    let fds = protox::compile(PROTOS, ["proto"])?;
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
     std::fs::write(out.join("graspd_descriptor.bin"), fds.encode_to_vec())?;
     tonic_prost_build::configure()

@@ -9,7 +9,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use common::{camera_dir, config, depth, grpc_request, temp_dir};
+use common::{camera_dir, config, depth, grpc_request, python_venv, temp_dir};
 use graspd::proto::v1 as pb;
 use graspd::proto::v1::grasp_detector_client::GraspDetectorClient;
 use graspd::security::auth::token_hash_hex;
@@ -396,38 +396,7 @@ async fn tls_mtls_tokens_and_scopes_on_both_transports() {
 
 /// A venv with grpcio from PyPI, made once per target directory.
 fn grpcio_python() -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target"));
-    let venv = target.join("py-grpcio");
-    let python = venv.join("bin/python");
-    let ok = |p: &Path| {
-        std::process::Command::new(p)
-            .args(["-c", "import grpc"])
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if !ok(&python) {
-        let run = |cmd: &mut std::process::Command| {
-            let st = cmd.status().expect("python3 runs");
-            assert!(st.success(), "{cmd:?} failed");
-        };
-        run(std::process::Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&venv));
-        run(std::process::Command::new(venv.join("bin/pip")).args([
-            "install",
-            "-q",
-            "--disable-pip-version-check",
-            "grpcio==1.86.1",
-        ]));
-        assert!(
-            ok(&python),
-            "grpcio did not install into {}",
-            venv.display()
-        );
-    }
-    python
+    python_venv("py-grpcio", &["grpcio==1.86.1"], "import grpc")
 }
 
 /// tests/peers/grpcio_tls.py: the reference gRPC stack with the same CA.

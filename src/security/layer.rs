@@ -58,10 +58,19 @@ pub struct GrpcFrontDoor<S> {
     door: FrontDoor,
 }
 
-/// Unary detection: admitted at the door. Streams are long-lived and admit
-/// each frame in the engine instead.
-const GRPC_DETECT: &str = "/graspd.v1.GraspDetector/Detect";
+/// Unary detection (graspd's Detect and OIP's ModelInfer): admitted at the
+/// door. Streams are long-lived and admit each frame in the engine instead.
+const GRPC_DETECT: [&str; 2] = [
+    "/graspd.v1.GraspDetector/Detect",
+    "/inference.GRPCInferenceService/ModelInfer",
+];
 const HTTP_DETECT: &str = "/v1/detect";
+
+/// `POST /v1/detect` or an OIP `POST /v2/models/.../infer`.
+fn http_detect(method: &axum::http::Method, path: &str) -> bool {
+    method == axum::http::Method::POST
+        && (path == HTTP_DETECT || (path.starts_with("/v2/models/") && path.ends_with("/infer")))
+}
 
 type BoxFuture<T> = Pin<Box<dyn Future<Output = T> + Send>>;
 
@@ -86,7 +95,7 @@ where
             .headers()
             .get(header::AUTHORIZATION)
             .map(HeaderValue::as_bytes);
-        let detect = path == GRPC_DETECT;
+        let detect = GRPC_DETECT.contains(&path);
         let decided = self
             .door
             .security
@@ -127,7 +136,7 @@ pub async fn http_front_door(
         .headers()
         .get(header::AUTHORIZATION)
         .map(HeaderValue::as_bytes);
-    let detect = path == HTTP_DETECT && req.method() == axum::http::Method::POST;
+    let detect = http_detect(req.method(), &path);
     let decided = door
         .security
         .authorize(http_need(req.method(), &path), auth, &path)

@@ -66,6 +66,7 @@ pub fn detect_input(
         principal: None,
         deadline,
         protocol: "grpc",
+        want_maps: false,
     })
 }
 

@@ -75,7 +75,7 @@ pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
     })
 }
 
-fn deadline_of<T>(r: &Request<T>, t0: Instant) -> Option<Instant> {
+pub(crate) fn deadline_of<T>(r: &Request<T>, t0: Instant) -> Option<Instant> {
     let v = r.metadata().get("grpc-timeout")?.to_str().ok()?;
     parse_grpc_timeout(v).map(|d| t0 + d)
 }
@@ -94,7 +94,7 @@ async fn one(
 }
 
 /// What the authentication layer decided for this call (open when it is not installed).
-fn access_of<T>(r: &Request<T>) -> Access {
+pub(crate) fn access_of<T>(r: &Request<T>) -> Access {
     r.extensions()
         .get::<Access>()
         .cloned()

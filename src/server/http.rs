@@ -33,13 +33,14 @@ pub(crate) fn router(state: AppState) -> Router {
         .route("/healthz", get(|| async { "ok\n" }))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
+        .merge(super::oip::routes())
         // Multipart re-reads the already bounded body; keep axum's own cap above it.
         .layer(DefaultBodyLimit::max(limit.saturating_add(1)))
         .with_state(state)
 }
 
 /// An error answer: `{"error", "kind"}` with the table's status.
-struct ApiError {
+pub(crate) struct ApiError {
     status: StatusCode,
     kind: &'static str,
     message: String,
@@ -86,7 +87,7 @@ impl IntoResponse for ApiError {
     }
 }
 
-type ApiResult<T> = Result<T, ApiError>;
+pub(crate) type ApiResult<T> = Result<T, ApiError>;
 
 /// A service error as the HTTP front end answers it (status, JSON body,
 /// Retry-After), for the layers in front of the handlers too.
@@ -94,7 +95,7 @@ pub(crate) fn error_response(e: ServiceError) -> Response {
     ApiError::from(e).into_response()
 }
 
-fn json_response(status: StatusCode, v: &impl serde::Serialize) -> Response {
+pub(crate) fn json_response(status: StatusCode, v: &impl serde::Serialize) -> Response {
     match serde_json::to_string(v) {
         Ok(s) => (status, [(header::CONTENT_TYPE, "application/json")], s).into_response(),
         Err(e) => {
@@ -104,7 +105,7 @@ fn json_response(status: StatusCode, v: &impl serde::Serialize) -> Response {
 }
 
 /// Counts the request under its route template and answers.
-fn finish(s: &AppState, route: &str, t0: Instant, r: ApiResult<Response>) -> Response {
+pub(crate) fn finish(s: &AppState, route: &str, t0: Instant, r: ApiResult<Response>) -> Response {
     let resp = r.unwrap_or_else(IntoResponse::into_response);
     s.svc.metrics().record_request(
         "http",
@@ -115,7 +116,7 @@ fn finish(s: &AppState, route: &str, t0: Instant, r: ApiResult<Response>) -> Res
     resp
 }
 
-async fn read_body(body: Body, limit: usize) -> ApiResult<axum::body::Bytes> {
+pub(crate) async fn read_body(body: Body, limit: usize) -> ApiResult<axum::body::Bytes> {
     to_bytes(body, limit).await.map_err(|e| {
         // to_bytes reports the limit as a LengthLimitError somewhere in the chain.
         let over = std::error::Error::source(&e)
@@ -233,6 +234,7 @@ pub fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
         client_id: j.client_id,
         principal: None,
         deadline: None,
+        want_maps: false,
         protocol: "http",
     })
 }

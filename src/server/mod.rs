@@ -9,6 +9,7 @@ mod camera_watch;
 mod convert;
 mod grpc;
 mod http;
+mod oip;
 
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,6 +25,7 @@ use crate::error::{Error, Result};
 use crate::model::weights::WeightsSource;
 use crate::model::{embedded, ModelCard};
 use crate::pipeline::Detector;
+use crate::proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
 use crate::proto::v1::grasp_detector_server::GraspDetectorServer;
 use crate::security::layer::{http_front_door, FrontDoor, GrpcFrontDoorLayer};
 use crate::security::tls::{self, Front, TlsListener};
@@ -56,6 +58,8 @@ pub(crate) struct AppState {
     pub weights_sha256: String,
     pub max_batch_size: usize,
     pub max_body_bytes: usize,
+    /// The network runs on a GPU (OIP's instance kind).
+    pub gpu: bool,
 }
 
 impl AppState {
@@ -128,6 +132,7 @@ pub async fn run(
     let security = Arc::new(Security::from_config(&config.security)?);
     let detector = load_detector(&config)?;
     let parameters = crate::model::weights::param_count(detector.spec())? as u64;
+    let gpu = detector.device().is_cuda();
     let source = weights_source(&config)?;
     let weights_sha256 = source.sha256()?;
     let cameras = CameraRegistry::load_with(&config.cameras.dir, config.cameras.read_only)?;
@@ -149,6 +154,7 @@ pub async fn run(
         weights_sha256,
         max_batch_size: config.batching.max_batch_size,
         max_body_bytes: config.server.max_body_bytes as usize,
+        gpu,
     };
 
     let (health_reporter, health) = tonic_health::server::health_reporter();
@@ -197,6 +203,11 @@ pub async fn run(
         .add_service(reflection)
         .add_service(
             GraspDetectorServer::new(grpc::Grpc::new(state.clone()))
+                .max_decoding_message_size(msg)
+                .max_encoding_message_size(msg),
+        )
+        .add_service(
+            GrpcInferenceServiceServer::new(oip::OipGrpc::new(state.clone()))
                 .max_decoding_message_size(msg)
                 .max_encoding_message_size(msg),
         );
@@ -249,6 +260,8 @@ pub async fn run(
         tokio::spawn(async move {
             if svc.wait_ready().await.is_ok() {
                 hr.set_serving::<GraspDetectorServer<grpc::Grpc>>().await;
+                hr.set_serving::<GrpcInferenceServiceServer<oip::OipGrpc>>()
+                    .await;
                 hr.set_service_status("", tonic_health::ServingStatus::Serving)
                     .await;
                 tracing::info!("model warm, serving");
@@ -296,6 +309,9 @@ pub async fn run(
 async fn set_not_serving(reporter: &tonic_health::server::HealthReporter) {
     reporter
         .set_not_serving::<GraspDetectorServer<grpc::Grpc>>()
+        .await;
+    reporter
+        .set_not_serving::<GrpcInferenceServiceServer<oip::OipGrpc>>()
         .await;
     reporter
         .set_service_status("", tonic_health::ServingStatus::NotServing)

@@ -369,13 +369,17 @@ async fn schedule<I: Send + 'static, O: Send + 'static>(
         let notified = shared.notify.notified();
         match shared.next_step() {
             Step::Run(jobs) => {
-                shared.stats.batch(jobs.len());
+                let (size, started) = (jobs.len(), tokio::time::Instant::now());
+                shared.stats.batch(size);
                 let (done, finished) = oneshot::channel();
                 let sent = threads.batches.send(Batch { jobs, done }).is_ok();
                 if !sent || finished.await.is_err() {
                     shared.fail("engine thread died".into());
                     return;
                 }
+                shared
+                    .stats
+                    .batch_time(size, started.elapsed().as_nanos() as u64);
             }
             Step::Wait(at) => {
                 tokio::select! {

@@ -157,6 +157,9 @@ pub struct DetectInput {
     pub deadline: Option<Instant>,
     /// "grpc" or "http", for the request's log span; empty in-process.
     pub protocol: &'static str,
+    /// Keep the post-processed maps in the outcome (OIP's QUALITY, ANGLE and
+    /// WIDTH outputs); off, they are dropped after grasp detection.
+    pub want_maps: bool,
 }
 
 /// Width times height as declared by the encoding or read from the header by

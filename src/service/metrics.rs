@@ -250,6 +250,19 @@ impl Metrics {
         Some(self.lock().get(name)?.histograms.get(&key)?.count)
     }
 
+    /// Observations and their sum over every series of a histogram whose
+    /// labels `keep` accepts (label values in the family's label order).
+    pub fn histogram_total(&self, name: &str, keep: impl Fn(&[String]) -> bool) -> (u64, f64) {
+        let families = self.lock();
+        let Some(f) = families.get(name) else {
+            return (0, 0.0);
+        };
+        f.histograms
+            .iter()
+            .filter(|(labels, _)| keep(labels))
+            .fold((0, 0.0), |(n, s), (_, h)| (n + h.count, s + h.sum))
+    }
+
     pub fn record_request(&self, protocol: &str, method: &str, code: &str, seconds: f64) {
         self.inc_counter("graspd_requests_total", &[protocol, method, code], 1.0);
         self.observe(

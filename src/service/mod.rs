@@ -6,6 +6,7 @@ mod camera_import;
 pub mod cameras;
 pub mod engine;
 pub mod errors;
+pub mod inference_stats;
 mod input;
 pub mod metrics;
 mod outcome;
@@ -24,6 +25,7 @@ pub use engine::{
     SubmitOptions,
 };
 pub use errors::ServiceError;
+pub use inference_stats::{BatchSizeStats, CountNs, InferenceStats};
 pub use input::{decode_images, DetectInput, ImageEncoding, ImageInput, Roi};
 pub use metrics::Metrics;
 pub use outcome::{DetectOutcome, Timings};

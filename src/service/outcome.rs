@@ -6,6 +6,7 @@ use crate::image_io::Frame;
 use crate::model::ModelCard;
 use crate::output::{CropOutput, DetectOutput, GraspOutput, ImageOutput, ModelOutput};
 use crate::pipeline::{Detection, StageTimings};
+use crate::postprocess::PostMaps;
 use crate::preprocess::PixelTransform;
 
 /// Microseconds per stage of one request.
@@ -36,6 +37,9 @@ pub struct DetectOutcome {
     pub batch_size: usize,
     /// The decoded frame, for drawing the grasps on it.
     pub frame: Arc<Frame>,
+    /// The network-resolution maps grasps were read from, when the request
+    /// asked for them ([`super::DetectInput::want_maps`]).
+    pub maps: Option<Arc<PostMaps>>,
 }
 
 impl DetectOutcome {

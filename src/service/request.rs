@@ -15,6 +15,7 @@ use tracing::Instrument;
 use super::backend::DetectorBackend;
 use super::cameras::CameraRegistry;
 use super::errors::ServiceError;
+use super::inference_stats::{gather, InferenceStats, OutcomeTally};
 use super::input::{check_image_limits, decode, roi_geometry};
 use super::metrics::Metrics;
 use super::rate_limit::ClientRateLimit;
@@ -79,6 +80,7 @@ struct Inner {
     max_admitted: usize,
     /// Deadlines found passed before the engine saw the request.
     early_deadline_drops: AtomicU64,
+    outcomes: OutcomeTally,
 }
 
 /// A request's place at the front door; released when dropped.
@@ -126,6 +128,7 @@ impl DetectService {
                 max_admitted,
                 limits,
                 early_deadline_drops: AtomicU64::new(0),
+                outcomes: OutcomeTally::default(),
             }),
         })
     }
@@ -195,6 +198,12 @@ impl DetectService {
         i.metrics.render()
     }
 
+    /// Counts and cumulative times per stage (OIP's `ModelStatistics`).
+    pub fn inference_stats(&self) -> InferenceStats {
+        let i = &self.inner;
+        gather(&i.outcomes, &i.metrics, &i.engine.stats().snapshot())
+    }
+
     pub async fn shutdown(&self, drain_timeout: Duration) -> DrainReport {
         self.inner.engine.shutdown(drain_timeout).await
     }
@@ -224,7 +233,9 @@ impl DetectService {
             protocol = req.protocol,
             batch_size = tracing::field::Empty,
         );
+        let t0 = Instant::now();
         let r = self.detect_inner(req).instrument(span.clone()).await;
+        self.inner.outcomes.record(r.is_ok(), t0.elapsed());
         let _in = span.enter();
         match &r {
             Ok(o) => {
@@ -347,14 +358,15 @@ impl DetectService {
         post.min_quality = req.min_quality;
         let raw = done.output;
         let (image_width, image_height) = frame.size();
-        let (detections, frame) = tokio::task::spawn_blocking(move || {
+        let want_maps = req.want_maps;
+        let (detections, frame, maps) = tokio::task::spawn_blocking(move || {
             let maps = post_process_maps(&raw.pos, &raw.cos, &raw.sin, &raw.width, &post)?;
             let grasps = detect_grasps(&maps, &post)?
                 .into_iter()
                 .map(|g| (g, g.to_original(&transform)))
                 .collect();
             let d = attach_poses(grasps, &frame, camera.as_deref())?;
-            Ok::<_, crate::Error>((d, frame))
+            Ok::<_, crate::Error>((d, frame, want_maps.then(|| Arc::new(maps))))
         })
         .await
         .map_err(join_err)??;
@@ -385,6 +397,7 @@ impl DetectService {
             },
             batch_size: done.batch_size,
             frame: Arc::new(frame),
+            maps,
         })
     }
 

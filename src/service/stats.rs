@@ -9,6 +9,8 @@ pub struct EngineStats {
     in_flight: AtomicU64,
     /// `batches_by_size[n - 1]`: batches that ran with `n` frames.
     batches_by_size: Box<[AtomicU64]>,
+    /// `batch_ns_by_size[n - 1]`: their total wall time on the engine thread.
+    batch_ns_by_size: Box<[AtomicU64]>,
     frames: AtomicU64,
     dropped_deadline: AtomicU64,
     dropped_cancelled: AtomicU64,
@@ -26,6 +28,8 @@ pub struct StatsSnapshot {
     pub in_flight: u64,
     /// Index `n - 1` counts batches of `n` frames.
     pub batches_by_size: Vec<u64>,
+    /// Index `n - 1`: nanoseconds those batches took, dispatch to answer.
+    pub batch_ns_by_size: Vec<u64>,
     /// Frames that went through the backend (excluding warm-up).
     pub frames: u64,
     /// Dropped before compute because their deadline had passed.
@@ -52,6 +56,7 @@ impl EngineStats {
             queue_depth: AtomicU64::new(0),
             in_flight: AtomicU64::new(0),
             batches_by_size: (0..max_batch_size).map(|_| AtomicU64::new(0)).collect(),
+            batch_ns_by_size: (0..max_batch_size).map(|_| AtomicU64::new(0)).collect(),
             frames: AtomicU64::new(0),
             dropped_deadline: AtomicU64::new(0),
             dropped_cancelled: AtomicU64::new(0),
@@ -67,6 +72,11 @@ impl EngineStats {
             in_flight: self.in_flight.load(Relaxed),
             batches_by_size: self
                 .batches_by_size
+                .iter()
+                .map(|c| c.load(Relaxed))
+                .collect(),
+            batch_ns_by_size: self
+                .batch_ns_by_size
                 .iter()
                 .map(|c| c.load(Relaxed))
                 .collect(),
@@ -104,6 +114,14 @@ impl EngineStats {
             c.fetch_add(1, Relaxed);
         }
         self.frames.fetch_add(size as u64, Relaxed);
+    }
+    pub(crate) fn batch_time(&self, size: usize, ns: u64) {
+        if let Some(c) = size
+            .checked_sub(1)
+            .and_then(|i| self.batch_ns_by_size.get(i))
+        {
+            c.fetch_add(ns, Relaxed);
+        }
     }
     pub(crate) fn deadline_dropped(&self) {
         self.dropped_deadline.fetch_add(1, Relaxed);

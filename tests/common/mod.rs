@@ -374,3 +374,39 @@ pub async fn wait_metric(addr: SocketAddr, series: &str, at_least: f64) -> Strin
 pub fn grpc_code<T>(r: Result<tonic::Response<T>, tonic::Status>) -> tonic::Code {
     r.map(|_| tonic::Code::Ok).unwrap_or_else(|e| e.code())
 }
+
+/// A Python venv under the target directory holding `packages` from PyPI,
+/// made once (reused while `check` imports cleanly); its interpreter's path.
+/// Each peer program gets its own venv: their pins clash (tritonclient's
+/// protobuf against grpcio-tools').
+pub fn python_venv(name: &str, packages: &[&str], check: &str) -> PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target"));
+    let venv = target.join(name);
+    let python = venv.join("bin/python");
+    let ok = |p: &Path| {
+        std::process::Command::new(p)
+            .args(["-c", check])
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ok(&python) {
+        let run = |cmd: &mut std::process::Command| {
+            let st = cmd.status().expect("python3 runs");
+            assert!(st.success(), "{cmd:?} failed");
+        };
+        run(std::process::Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv));
+        run(std::process::Command::new(venv.join("bin/pip"))
+            .args(["install", "-q", "--disable-pip-version-check"])
+            .args(packages));
+        assert!(
+            ok(&python),
+            "{packages:?} did not install into {}",
+            venv.display()
+        );
+    }
+    python
+}
