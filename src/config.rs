@@ -32,6 +32,7 @@ pub struct Config {
     pub cameras: CamerasConfig,
     pub logging: LoggingConfig,
     pub security: SecurityConfig,
+    pub tracing: TracingConfig,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -240,6 +241,25 @@ impl Default for LoggingConfig {
         LoggingConfig {
             level: "info".into(),
             format: LogFormat::Text,
+        }
+    }
+}
+
+/// OpenTelemetry traces (src/telemetry.rs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TracingConfig {
+    /// OTLP/gRPC collector, e.g. `http://127.0.0.1:4317`; empty = no traces.
+    pub otlp_endpoint: String,
+    /// The `service.name` resource attribute.
+    pub service_name: String,
+}
+
+impl Default for TracingConfig {
+    fn default() -> Self {
+        TracingConfig {
+            otlp_endpoint: String::new(),
+            service_name: "graspd".into(),
         }
     }
 }
@@ -470,6 +490,15 @@ impl Config {
                 "logging.level '{}' is not a valid filter: {e}",
                 self.logging.level
             ));
+        }
+        let ep = &self.tracing.otlp_endpoint;
+        if !(ep.is_empty() || ep.starts_with("http://") || ep.starts_with("https://")) {
+            bad.push(format!(
+                "tracing.otlp_endpoint '{ep}' must be an http:// or https:// URL (an OTLP/gRPC collector)"
+            ));
+        }
+        if self.tracing.service_name.trim().is_empty() {
+            bad.push("tracing.service_name must not be empty".into());
         }
         if bad.is_empty() {
             Ok(())

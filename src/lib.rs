@@ -30,6 +30,7 @@ pub mod server;
 pub mod service;
 pub mod shared;
 pub mod synth;
+pub mod telemetry;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -84,7 +84,7 @@ pub fn main() -> ExitCode {
     // `serve` sets logging up from its configuration once that is loaded.
     if !matches!(cli.command, Command::Serve(_)) {
         let level = std::env::var("GRASPD_LOG").unwrap_or_else(|_| "warn".into());
-        init_logging(&level, crate::config::LogFormat::Text);
+        init_logging(&level, crate::config::LogFormat::Text, None);
     }
     if let Err(e) = requested_threads(&cli).and_then(init_threads) {
         eprintln!("error: {e}");
@@ -201,14 +201,33 @@ pub fn threads() -> usize {
 /// Logs to stderr: `filter` is a tracing `EnvFilter` directive (an invalid one
 /// falls back to `warn`; `graspd serve` validated its own before this), lines are
 /// text or one JSON object each. A second call is a no-op.
-pub(crate) fn init_logging(filter: &str, format: crate::config::LogFormat) {
+///
+/// With `traces`, graspd's info-level spans also go to OpenTelemetry, whatever
+/// the log filter says (a quiet log must not empty the traces).
+pub(crate) fn init_logging(
+    filter: &str,
+    format: crate::config::LogFormat,
+    traces: Option<opentelemetry_sdk::trace::SdkTracer>,
+) {
+    use tracing_subscriber::layer::SubscriberExt as _;
+    use tracing_subscriber::util::SubscriberInitExt as _;
+    use tracing_subscriber::Layer as _;
     let filter = tracing_subscriber::EnvFilter::try_new(filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let b = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    let _ = match format {
-        crate::config::LogFormat::Text => b.try_init(),
-        crate::config::LogFormat::Json => b.json().with_current_span(true).try_init(),
+    let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    let fmt = match format {
+        crate::config::LogFormat::Text => fmt.boxed(),
+        crate::config::LogFormat::Json => fmt.json().with_current_span(true).boxed(),
     };
+    let otel = traces.map(|t| {
+        let graspd =
+            tracing_subscriber::filter::Targets::new().with_target("graspd", tracing::Level::INFO);
+        tracing_opentelemetry::layer()
+            .with_tracer(t)
+            .with_filter(graspd)
+    });
+    let _ = tracing_subscriber::registry()
+        .with(fmt.with_filter(filter))
+        .with(otel)
+        .try_init();
 }

@@ -10,6 +10,7 @@ use super::ModelArgs;
 use crate::config::{Config, Overrides};
 use crate::error::{Error, Result};
 use crate::server::{run as serve, Listeners};
+use crate::telemetry::Telemetry;
 
 #[derive(Args, Debug, Clone)]
 pub struct ServeArgs {
@@ -83,10 +84,12 @@ async fn signalled() {
 
 pub fn run(a: ServeArgs) -> Result<()> {
     let config = Config::load(a.config.as_deref(), &a.overrides()?)?;
-    super::init_logging(&config.logging.level, config.logging.format);
     let rt = tokio::runtime::Runtime::new()
         .map_err(|e| Error::Config(format!("starting the runtime: {e}")))?;
-    rt.block_on(async move {
+    let telemetry = rt.block_on(async { Telemetry::start(&config.tracing) })?;
+    let (telemetry, tracer) = telemetry.unzip();
+    super::init_logging(&config.logging.level, config.logging.format, tracer);
+    let served = rt.block_on(async move {
         let bind = |addr: SocketAddr| async move {
             tokio::net::TcpListener::bind(addr)
                 .await
@@ -102,5 +105,10 @@ pub fn run(a: ServeArgs) -> Result<()> {
             g.map(|a| a.to_string()).unwrap_or_default()
         );
         serve(config, Listeners { http, grpc }, signalled()).await
-    })
+    });
+    // While the runtime still runs: the exporter's client lives on it.
+    if let Some(t) = telemetry {
+        t.shutdown();
+    }
+    served
 }

@@ -96,8 +96,8 @@ impl<T: EnvValue> EnvValue for Option<T> {
     }
 }
 
-const SECTIONS: [&str; 7] = [
-    "server", "model", "batching", "limits", "cameras", "logging", "security",
+const SECTIONS: [&str; 8] = [
+    "server", "model", "batching", "limits", "cameras", "logging", "security", "tracing",
 ];
 
 macro_rules! config_keys {
@@ -158,5 +158,7 @@ config_keys!(
     security.rate_limit_per_s,
     security.rate_limit_burst,
     security.insecure,
+    tracing.otlp_endpoint,
+    tracing.service_name,
     security.reload_poll_ms,
 );

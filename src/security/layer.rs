@@ -107,6 +107,9 @@ where
         match decided {
             Ok((access, permit)) => {
                 req.extensions_mut().insert(access);
+                if let Some(parent) = crate::telemetry::extract(req.headers()) {
+                    req.extensions_mut().insert(parent);
+                }
                 let fut = self.inner.call(req);
                 Box::pin(async move {
                     let r = fut.await;
@@ -147,6 +150,9 @@ pub async fn http_front_door(
     match decided {
         Ok((access, permit)) => {
             req.extensions_mut().insert(access);
+            if let Some(parent) = crate::telemetry::extract(req.headers()) {
+                req.extensions_mut().insert(parent);
+            }
             let r = next.run(req).await;
             drop(permit);
             r

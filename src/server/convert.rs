@@ -67,6 +67,7 @@ pub fn detect_input(
         deadline,
         protocol: "grpc",
         want_maps: false,
+        trace_parent: None,
     })
 }
 

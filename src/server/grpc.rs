@@ -87,10 +87,19 @@ async fn one(
     req: pb::DetectRequest,
     deadline: Option<Instant>,
     principal: Option<&str>,
+    parent: Option<opentelemetry::Context>,
 ) -> Result<pb::DetectResponse, ServiceError> {
     let mut input = detect_input(req, deadline)?;
     input.principal = principal.map(str::to_owned);
+    input.trace_parent = parent;
     Ok(detect_response(&svc.detect(input).await?))
+}
+
+/// The caller's trace context, if the front door found one.
+pub(crate) fn trace_parent_of<T>(r: &Request<T>) -> Option<opentelemetry::Context> {
+    r.extensions()
+        .get::<crate::telemetry::TraceParent>()
+        .map(|p| p.0.clone())
 }
 
 /// What the authentication layer decided for this call (open when it is not installed).
@@ -110,6 +119,7 @@ impl GraspDetector for Grpc {
         let t0 = Instant::now();
         let deadline = deadline_of(&r, t0);
         let access = access_of(&r);
+        let parent = trace_parent_of(&r);
         let res = match self.gate() {
             Ok(()) => {
                 one(
@@ -117,6 +127,7 @@ impl GraspDetector for Grpc {
                     r.into_inner(),
                     deadline,
                     access.principal(),
+                    parent,
                 )
                 .await
             }
@@ -187,7 +198,7 @@ impl GraspDetector for Grpc {
                     },
                 };
                 let t0 = Instant::now();
-                let res = one(&state.svc, req, None, access.principal())
+                let res = one(&state.svc, req, None, access.principal(), None)
                     .await
                     .map(|mut r| {
                         r.stale_frames_dropped = dropped;

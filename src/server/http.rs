@@ -235,6 +235,7 @@ pub fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
         principal: None,
         deadline: None,
         want_maps: false,
+        trace_parent: None,
         protocol: "http",
     })
 }
@@ -318,6 +319,10 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
         .extensions()
         .get::<Access>()
         .and_then(|a| a.principal().map(str::to_owned));
+    let parent = req
+        .extensions()
+        .get::<crate::telemetry::TraceParent>()
+        .map(|p| p.0.clone());
     let wants_png = req
         .headers()
         .get_all(header::ACCEPT)
@@ -343,6 +348,7 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
     };
     input.deadline = deadline;
     input.principal = principal;
+    input.trace_parent = parent;
     let outcome = s.svc.detect(input).await?;
     if wants_png {
         return drawn_png(&outcome).await;

@@ -160,6 +160,9 @@ pub struct DetectInput {
     /// Keep the post-processed maps in the outcome (OIP's QUALITY, ANGLE and
     /// WIDTH outputs); off, they are dropped after grasp detection.
     pub want_maps: bool,
+    /// The caller's trace context (W3C `traceparent`): the request's span is
+    /// its child. `None` when tracing is off or the caller sent none.
+    pub trace_parent: Option<opentelemetry::Context>,
 }
 
 /// Width times height as declared by the encoding or read from the header by

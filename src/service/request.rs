@@ -11,6 +11,7 @@ use std::sync::Arc;
 
 use tokio::time::{Duration, Instant};
 use tracing::Instrument;
+use tracing_opentelemetry::OpenTelemetrySpanExt as _;
 
 use super::backend::DetectorBackend;
 use super::cameras::CameraRegistry;
@@ -233,6 +234,10 @@ impl DetectService {
             protocol = req.protocol,
             batch_size = tracing::field::Empty,
         );
+        let mut req = req;
+        if let Some(parent) = req.trace_parent.take() {
+            let _ = span.set_parent(parent);
+        }
         let t0 = Instant::now();
         let r = self.detect_inner(req).instrument(span.clone()).await;
         self.inner.outcomes.record(r.is_ok(), t0.elapsed());
@@ -337,6 +342,7 @@ impl DetectService {
             let pre = preprocess(&frame, spec.modality, spec.input_size, &geometry)?;
             Ok::<_, ServiceError>((frame, pre))
         })
+        .instrument(tracing::info_span!("decode"))
         .await
         .map_err(join_err)??;
         let t1 = Instant::now();
@@ -350,8 +356,12 @@ impl DetectService {
             client_id,
             deadline: Some(deadline),
         };
+        let submitted = std::time::SystemTime::now();
         let done = i.engine.submit(pre, opts).await?;
         let t2 = Instant::now();
+        if crate::telemetry::enabled() {
+            record_engine_spans(submitted, &done);
+        }
 
         let mut post = i.post.clone();
         post.top_k = top_k as usize;
@@ -368,6 +378,7 @@ impl DetectService {
             let d = attach_poses(grasps, &frame, camera.as_deref())?;
             Ok::<_, crate::Error>((d, frame, want_maps.then(|| Arc::new(maps))))
         })
+        .instrument(tracing::info_span!("postprocess"))
         .await
         .map_err(join_err)??;
         let t3 = Instant::now();
@@ -409,4 +420,28 @@ impl DetectService {
     ) -> Result<(), ServiceError> {
         check_image_limits(&self.inner.limits, rgb, depth)
     }
+}
+
+/// The engine's part of a request as two spans under the current (`detect`)
+/// span: `queue` until its batch started, then `inference` for the forward
+/// pass it shared, linked to that batch's own span.
+fn record_engine_spans<T>(submitted: std::time::SystemTime, done: &super::Done<T>) {
+    use opentelemetry::KeyValue;
+    let parent = tracing::Span::current().context();
+    let started = submitted + done.queue_time;
+    let ended = started + done.run_time;
+    crate::telemetry::record_span(
+        &parent,
+        "queue",
+        (submitted, started),
+        Vec::new(),
+        Vec::new(),
+    );
+    crate::telemetry::record_span(
+        &parent,
+        "inference",
+        (started, ended),
+        vec![KeyValue::new("batch.size", done.batch_size as i64)],
+        done.batch_span.iter().cloned().collect(),
+    );
 }

@@ -78,6 +78,8 @@ pub struct Done<T> {
     pub queue_time: Duration,
     /// Wall time of the whole batch on the engine thread.
     pub run_time: Duration,
+    /// The batch's trace span, when traces are exported.
+    pub batch_span: Option<opentelemetry::trace::SpanContext>,
 }
 
 #[derive(Clone, Debug, PartialEq, Eq)]

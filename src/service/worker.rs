@@ -120,10 +120,11 @@ fn run<B: BatchBackend>(
             inputs.push(j.input);
             replies.push((j.reply, j.queue_time, j.ticket));
         }
-        let start = std::time::Instant::now();
+        let (start, wall) = (std::time::Instant::now(), std::time::SystemTime::now());
         // A panicking backend fails its batch, not the service.
         let outcome = catch_unwind(AssertUnwindSafe(|| backend.run_batch(inputs)));
         let run_time = start.elapsed();
+        let batch_span = crate::telemetry::batch_span(n, wall, wall + run_time);
         let (mut results, missing) = match outcome {
             Ok(r) => {
                 let why = format!("backend returned {} results for {n} inputs", r.len());
@@ -146,6 +147,7 @@ fn run<B: BatchBackend>(
                 batch_size: n,
                 queue_time,
                 run_time,
+                batch_span: batch_span.clone(),
             }));
         }
         let _ = done.send(());

@@ -12,7 +12,7 @@ use super::model::{self, TensorSpec};
 use super::tensor::{from_contents, Datatype, Tensor};
 use crate::proto::inference as pb;
 use crate::proto::inference::grpc_inference_service_server::GrpcInferenceService;
-use crate::server::grpc::{access_of, deadline_of};
+use crate::server::grpc::{access_of, deadline_of, trace_parent_of};
 use crate::server::AppState;
 use crate::service::{CountNs, ServiceError};
 
@@ -107,6 +107,7 @@ fn request(r: pb::ModelInferRequest) -> Result<InferRequest, ServiceError> {
         deadline: None,
         principal: None,
         protocol: "grpc",
+        trace_parent: None,
     })
 }
 
@@ -188,6 +189,7 @@ impl GrpcInferenceService for OipGrpc {
         let t0 = Instant::now();
         let deadline = deadline_of(&r, t0);
         let principal = access_of(&r).principal().map(str::to_owned);
+        let parent = trace_parent_of(&r);
         let res = async {
             if self
                 .state
@@ -199,6 +201,7 @@ impl GrpcInferenceService for OipGrpc {
             let mut req = request(r.into_inner())?;
             req.deadline = deadline;
             req.principal = principal;
+            req.trace_parent = parent;
             let out = infer(&self.state, req).await?;
             let (outputs, raw): (Vec<_>, Vec<_>) = out
                 .outputs

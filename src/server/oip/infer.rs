@@ -36,6 +36,8 @@ pub struct InferRequest {
     pub deadline: Option<Instant>,
     pub principal: Option<String>,
     pub protocol: &'static str,
+    /// The caller's trace context: the request's `oip_infer` span is its child.
+    pub trace_parent: Option<opentelemetry::Context>,
 }
 
 #[derive(Clone, Debug)]
@@ -136,7 +138,22 @@ fn requested_outputs(outputs: &Option<Vec<String>>) -> Result<Vec<&str>, Service
 /// Runs the request: each row is one [`DetectService::detect`] call, all in
 /// flight together so they share batches; the first failure fails the request
 /// (and the other rows are withdrawn).
-pub async fn infer(state: &AppState, req: InferRequest) -> Result<InferResponse, ServiceError> {
+pub async fn infer(state: &AppState, mut req: InferRequest) -> Result<InferResponse, ServiceError> {
+    use tracing::Instrument as _;
+    use tracing_opentelemetry::OpenTelemetrySpanExt as _;
+    let span = tracing::info_span!("oip_infer", model = %req.model_name, rows = req.inputs.first().and_then(|t| t.shape.first()).copied().unwrap_or(0));
+    if let Some(parent) = req.trace_parent.take() {
+        let _ = span.set_parent(parent);
+    }
+    let rows_parent = crate::telemetry::enabled().then(|| span.context());
+    infer_rows(state, req, rows_parent).instrument(span).await
+}
+
+async fn infer_rows(
+    state: &AppState,
+    req: InferRequest,
+    rows_parent: Option<opentelemetry::Context>,
+) -> Result<InferResponse, ServiceError> {
     let id = model::resolve(state, &req.model_name, &req.model_version)?;
     let opts = options(&req.parameters)?;
     let outputs = requested_outputs(&req.outputs)?;
@@ -165,6 +182,7 @@ pub async fn infer(state: &AppState, req: InferRequest) -> Result<InferResponse,
             deadline,
             protocol: req.protocol,
             want_maps,
+            trace_parent: rows_parent.clone(),
             ..DetectInput::default()
         };
         let svc = state.svc.clone();

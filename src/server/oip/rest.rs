@@ -285,6 +285,7 @@ fn parse_infer(
             deadline: None,
             principal: None,
             protocol: "http",
+            trace_parent: None,
         },
         binary_flags,
         all_binary,
@@ -382,10 +383,15 @@ async fn infer_route(s: &AppState, p: &ModelPath, req: Request) -> ApiResult<Res
         .extensions()
         .get::<Access>()
         .and_then(|a| a.principal().map(str::to_owned));
+    let parent = req
+        .extensions()
+        .get::<crate::telemetry::TraceParent>()
+        .map(|p| p.0.clone());
     let body: Body = req.into_body();
     let bytes = read_body(body, s.max_body_bytes).await?;
     let (mut ireq, flags, all_binary) = parse_infer(p, header_len, &bytes)?;
     ireq.principal = principal;
+    ireq.trace_parent = parent;
     let out = infer(s, ireq).await?;
     Ok(infer_response(out, &flags, all_binary))
 }
