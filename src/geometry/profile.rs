@@ -3,7 +3,6 @@
 //! and (later) PUT as JSON with the same field names.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Isometry3, Matrix3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -255,31 +254,18 @@ impl CameraProfile {
         let dir = dir.as_ref();
         let text = self.to_toml_string()?;
         let target = dir.join(format!("{}.toml", self.id));
-        // Leading dot and no `.toml` suffix: `load_dir` never picks a leftover up.
-        // pid + counter: concurrent saves (threads or processes) never share a temp file.
-        static SEQ: AtomicU64 = AtomicU64::new(0);
-        let seq = SEQ.fetch_add(1, Ordering::Relaxed);
-        let tmp = dir.join(format!(
-            ".{}.toml.tmp.{}.{seq}",
-            self.id,
-            std::process::id()
-        ));
-        let write = || -> std::io::Result<()> {
-            let mut f = std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&tmp)?;
-            f.write_all(text.as_bytes())?;
-            f.sync_all()
-        };
-        if let Err(e) = write() {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(Error::io(&tmp, e));
-        }
-        if let Err(e) = std::fs::rename(&tmp, &target) {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(Error::io(&target, e));
-        }
+        // Leading dot and no `.toml` suffix: `load_dir` never picks a leftover
+        // up. tempfile's random names keep concurrent saves (threads or
+        // processes) apart, and an error or panic removes the file.
+        let mut tmp = tempfile::Builder::new()
+            .prefix(&format!(".{}.toml.tmp.", self.id))
+            .tempfile_in(dir)
+            .map_err(|e| Error::io(dir, e))?;
+        tmp.write_all(text.as_bytes())
+            .and_then(|()| tmp.as_file().sync_all())
+            .map_err(|e| Error::io(tmp.path(), e))?;
+        tmp.persist(&target)
+            .map_err(|e| Error::io(&target, e.error))?;
         sync_dir(dir)?;
         Ok(target)
     }

@@ -113,10 +113,16 @@ pub fn save_last(
     let json = serde_json::to_string_pretty(state)
         .map_err(|e| Error::Config(format!("training state: {e}")))?;
     // Written last and renamed into place: a state file always names complete files.
-    let tmp = out.join("last.state.json.tmp");
-    std::fs::write(&tmp, json).map_err(|e| Error::io(&tmp, e))?;
+    use std::io::Write as _;
     let dst = out.join("last.state.json");
-    std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".last.state.json.tmp.")
+        .tempfile_in(out)
+        .map_err(|e| Error::io(out, e))?;
+    tmp.write_all(json.as_bytes())
+        .map_err(|e| Error::io(tmp.path(), e))?;
+    tmp.persist(&dst).map_err(|e| Error::io(&dst, e.error))?;
+    Ok(())
 }
 
 pub struct Restored {
