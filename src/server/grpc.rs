@@ -32,17 +32,7 @@ impl Grpc {
         t0: Instant,
         r: Result<T, ServiceError>,
     ) -> Result<T, Status> {
-        let code = match &r {
-            Ok(_) => tonic::Code::Ok,
-            Err(e) => e.grpc_code(),
-        };
-        self.state.svc.metrics().record_request(
-            "grpc",
-            method,
-            &format!("{code:?}"),
-            t0.elapsed().as_secs_f64(),
-        );
-        r.map_err(|e| Status::from(&e))
+        finish_call(&self.state, method, t0, r)
     }
 
     fn gate(&self) -> Result<(), ServiceError> {
@@ -55,6 +45,27 @@ impl Grpc {
         }
         Ok(())
     }
+}
+
+/// Counts a unary call under its method and code, and maps the error through
+/// the one table (both gRPC services answer this way).
+pub(crate) fn finish_call<T>(
+    state: &AppState,
+    method: &str,
+    t0: Instant,
+    r: Result<T, ServiceError>,
+) -> Result<T, Status> {
+    let code = match &r {
+        Ok(_) => tonic::Code::Ok,
+        Err(e) => e.grpc_code(),
+    };
+    state.svc.metrics().record_request(
+        "grpc",
+        method,
+        &format!("{code:?}"),
+        t0.elapsed().as_secs_f64(),
+    );
+    r.map_err(|e| Status::from(&e))
 }
 
 /// `grpc-timeout`: up to 8 digits and a unit (H, M, S, m, u, n).

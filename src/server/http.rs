@@ -116,6 +116,20 @@ pub(crate) fn finish(s: &AppState, route: &str, t0: Instant, r: ApiResult<Respon
     resp
 }
 
+/// What the front door found out about the caller: the token's name (the
+/// rate-limit key) and the W3C trace context.
+pub(crate) fn caller_of(req: &Request) -> (Option<String>, Option<opentelemetry::Context>) {
+    let principal = req
+        .extensions()
+        .get::<Access>()
+        .and_then(|a| a.principal().map(str::to_owned));
+    let parent = req
+        .extensions()
+        .get::<crate::telemetry::TraceParent>()
+        .map(|p| p.0.clone());
+    (principal, parent)
+}
+
 pub(crate) async fn read_body(body: Body, limit: usize) -> ApiResult<axum::body::Bytes> {
     to_bytes(body, limit).await.map_err(|e| {
         // to_bytes reports the limit as a LengthLimitError somewhere in the chain.
@@ -315,14 +329,7 @@ async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Resp
         .unwrap_or("")
         .to_ascii_lowercase();
     let deadline = deadline(req.headers(), t0)?;
-    let principal = req
-        .extensions()
-        .get::<Access>()
-        .and_then(|a| a.principal().map(str::to_owned));
-    let parent = req
-        .extensions()
-        .get::<crate::telemetry::TraceParent>()
-        .map(|p| p.0.clone());
+    let (principal, parent) = caller_of(&req);
     let wants_png = req
         .headers()
         .get_all(header::ACCEPT)

@@ -12,7 +12,7 @@ use super::model::{self, TensorSpec};
 use super::tensor::{from_contents, Datatype, Tensor};
 use crate::proto::inference as pb;
 use crate::proto::inference::grpc_inference_service_server::GrpcInferenceService;
-use crate::server::grpc::{access_of, deadline_of, trace_parent_of};
+use crate::server::grpc::{access_of, deadline_of, finish_call, trace_parent_of};
 use crate::server::AppState;
 use crate::service::{CountNs, ServiceError};
 
@@ -31,17 +31,7 @@ impl OipGrpc {
         t0: Instant,
         r: Result<T, ServiceError>,
     ) -> Result<Response<T>, Status> {
-        let code = match &r {
-            Ok(_) => tonic::Code::Ok,
-            Err(e) => e.grpc_code(),
-        };
-        self.state.svc.metrics().record_request(
-            "grpc",
-            method,
-            &format!("{code:?}"),
-            t0.elapsed().as_secs_f64(),
-        );
-        r.map(Response::new).map_err(|e| Status::from(&e))
+        finish_call(&self.state, method, t0, r).map(Response::new)
     }
 }
 

@@ -22,8 +22,7 @@ use super::infer::{infer, InferRequest, InferResponse, Param};
 use super::model;
 use super::rest_info::{config_json, stats_json, tensor_json};
 use super::tensor::{self, Datatype, Tensor};
-use crate::security::Access;
-use crate::server::http::{error_response, finish, json_response, read_body, ApiResult};
+use crate::server::http::{caller_of, error_response, finish, json_response, read_body, ApiResult};
 use crate::server::AppState;
 use crate::service::ServiceError;
 
@@ -294,6 +293,7 @@ fn parse_infer(
 
 fn infer_response(out: InferResponse, binary_flags: &[bool], all_binary: bool) -> Response {
     let mut tail: Vec<u8> = Vec::new();
+    let mut any_binary = false;
     let outputs: Vec<Value> = out
         .outputs
         .iter()
@@ -301,6 +301,7 @@ fn infer_response(out: InferResponse, binary_flags: &[bool], all_binary: bool) -
         .map(|(i, t)| {
             let binary = binary_flags.get(i).copied().unwrap_or(all_binary);
             let mut o = json!({ "name": t.name, "datatype": t.datatype.name(), "shape": t.shape });
+            any_binary |= binary;
             if binary {
                 o["parameters"] = json!({ "binary_data_size": t.data.len() });
                 tail.extend_from_slice(&t.data);
@@ -319,10 +320,7 @@ fn infer_response(out: InferResponse, binary_flags: &[bool], all_binary: bool) -
         head["id"] = Value::from(out.id);
     }
     let head = head.to_string();
-    if tail.is_empty()
-        && !binary_flags.iter().any(|&b| b)
-        && !(binary_flags.is_empty() && all_binary)
-    {
+    if !any_binary {
         return (
             StatusCode::OK,
             [(header::CONTENT_TYPE, "application/json")],
@@ -379,14 +377,7 @@ async fn infer_route(s: &AppState, p: &ModelPath, req: Request) -> ApiResult<Res
             .into());
         }
     }
-    let principal = req
-        .extensions()
-        .get::<Access>()
-        .and_then(|a| a.principal().map(str::to_owned));
-    let parent = req
-        .extensions()
-        .get::<crate::telemetry::TraceParent>()
-        .map(|p| p.0.clone());
+    let (principal, parent) = caller_of(&req);
     let body: Body = req.into_body();
     let bytes = read_body(body, s.max_body_bytes).await?;
     let (mut ireq, flags, all_binary) = parse_infer(p, header_len, &bytes)?;
