@@ -239,13 +239,15 @@ async fn prometheus_scrapes_graspd_and_answers_dashboard_and_alert_queries() {
     )
     .await;
     assert!(value(&p90[0]) < 30.0);
+    // When every batch held one frame (a slow CI machine rarely fills a
+    // second slot), all observations sit in the first bucket (le=1) and
+    // histogram_quantile interpolates inside it from 0: the answer is then
+    // 0.99, not 1. So the check is (0, max_batch], which any real batch-size
+    // histogram of this server meets and an empty or broken one does not.
     eventually(
         &prom,
         "histogram_quantile(0.99, sum by (le) (rate(graspd_batch_size_bucket[1m])))",
-        |r| {
-            r.first()
-                .is_some_and(|s| value(s) >= 1.0 && value(s) <= 4.0)
-        },
+        |r| r.first().is_some_and(|s| value(s) > 0.0 && value(s) <= 4.0),
     )
     .await;
     let codes = eventually(&prom, "sum by (code) (graspd_requests_total)", |r| {

@@ -102,10 +102,14 @@ fn resume_continues_identically() {
     // statistics must come back from the checkpoint.
     let spec = small_spec(Arch::GrConvNet3, 32);
     let data = source(10, 48, 40, Pipeline::Cornell);
+    // The weight average (--ema) resumes with the rest.
     let straight = common::temp_dir("train", "straight");
-    let s2 = train(&config(spec.clone(), &straight), &data, &Device::Cpu).unwrap();
+    let mut straight_cfg = config(spec.clone(), &straight);
+    straight_cfg.ema = Some(0.5);
+    let s2 = train(&straight_cfg, &data, &Device::Cpu).unwrap();
     let split = common::temp_dir("train", "resumed");
     let mut cfg = config(spec, &split);
+    cfg.ema = Some(0.5);
     cfg.epochs = 1;
     train(&cfg, &data, &Device::Cpu).unwrap();
     cfg.epochs = 2;
@@ -120,8 +124,26 @@ fn resume_continues_identically() {
         &weights(&straight.join("last.optim.safetensors")),
         &weights(&split.join("last.optim.safetensors")),
     );
-    println!("2 epochs vs 1 + resume 1: weights max diff {d:e}, moments {m:e}");
-    assert!(d <= 1e-6 && m <= 1e-6, "weights {d}, moments {m}");
+    let a = max_diff(
+        &weights(&straight.join("last.ema.safetensors")),
+        &weights(&split.join("last.ema.safetensors")),
+    );
+    println!("2 epochs vs 1 + resume 1: weights max diff {d:e}, moments {m:e}, average {a:e}");
+    assert!(
+        d <= 1e-6 && m <= 1e-6 && a <= 1e-6,
+        "weights {d}, moments {m}, average {a}"
+    );
+    // The average is its own set of weights, with a card that says so.
+    let gap = max_diff(
+        &weights(&split.join("epoch_002.ema.safetensors")),
+        &weights(&split.join("epoch_002.safetensors")),
+    );
+    assert!(gap > 1e-6, "the average equals the trained weights");
+    let card = std::fs::read_to_string(split.join("epoch_002.ema.card.toml")).unwrap();
+    assert!(
+        card.contains("moving average of the weights, decay 0.5"),
+        "{card}"
+    );
     // The log of the resumed run is the straight run's (the JSON state stores
     // the losses to ~1e-16 relative; wall times differ).
     assert_eq!(s2.history.len(), r2.history.len());

@@ -89,6 +89,11 @@ pub struct TrainArgs {
     /// Dropout before the heads (default: the architecture's preset).
     #[arg(long)]
     pub dropout: Option<f32>,
+    /// Also keep an exponential moving average of the weights, with this
+    /// decay per optimizer step (e.g. 0.996: about 250 steps), saved as
+    /// epoch_NNN.ema.safetensors beside each checkpoint.
+    #[arg(long, value_name = "DECAY")]
+    pub ema: Option<f64>,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -153,6 +158,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     cfg.resume = a.resume.is_some();
     cfg.init_weights = a.model.weights.clone();
     cfg.progress = !a.quiet;
+    cfg.ema = a.ema;
     let s = train::train(&cfg, &sources, &Device::Cpu)?;
     let best = s
         .best

@@ -6,7 +6,9 @@
 //!   moments) and `last.state.json` (step, epoch, RNG states, history): what
 //!   `--resume` continues from;
 //! - `best.safetensors` + `.card.toml`: the best validation accuracy so far
-//!   (lowest training loss when there is no validation set).
+//!   (lowest training loss when there is no validation set);
+//! - with `--ema`: `epoch_NNN.ema.safetensors` and `last.ema.safetensors`,
+//!   the moving average of the weights (`ema.rs`), each with its card.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -58,12 +60,21 @@ pub struct Provenance {
     /// The weights the run started from (`--weights`) and their card's
     /// `source`, when it did not start from a fresh initialisation.
     pub init: Option<String>,
+    /// Set on the `--ema` files: how these weights were averaged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub averaged: Option<String>,
     pub val_accuracy: Option<f64>,
     pub train_loss: Option<f64>,
 }
 
 pub fn epoch_path(out: &Path, epoch: usize) -> PathBuf {
     out.join(format!("epoch_{epoch:03}.safetensors"))
+}
+
+/// Where the `--ema` average of a checkpoint goes: `X.safetensors` ->
+/// `X.ema.safetensors` (its card beside it as usual).
+pub fn average_path(weights: &Path) -> PathBuf {
+    weights.with_extension("ema.safetensors")
 }
 
 /// Weights and card side by side (`<weights>.card.toml`).

@@ -18,6 +18,7 @@ pub mod adam;
 pub mod augment;
 pub mod augment_full;
 pub mod checkpoint;
+pub mod ema;
 pub mod frames;
 pub mod init;
 pub mod parity;
@@ -155,6 +156,9 @@ pub struct TrainConfig {
     pub init_weights: Option<PathBuf>,
     /// Progress bar on stderr.
     pub progress: bool,
+    /// Keep a moving average of the weights with this decay per step and
+    /// checkpoint it beside them (`ema.rs`); `None` = no average.
+    pub ema: Option<f64>,
 }
 
 impl TrainConfig {
@@ -181,6 +185,7 @@ impl TrainConfig {
             resume: false,
             init_weights: None,
             progress: false,
+            ema: None,
         }
     }
 }

@@ -12,6 +12,7 @@ use candle_nn::{VarBuilder, VarMap};
 use super::adam::{Adam, AdamConfig};
 use super::augment::{prepare, Aug, Draw, Recipe};
 use super::checkpoint::{self, Provenance, RunState};
+use super::ema::WeightAverage;
 use super::report::{self, EpochRecord, Progress};
 use super::step::{train_step, Batch};
 use super::teacher::Teacher;
@@ -182,6 +183,18 @@ pub fn train(
         state = r.state;
         rng = Rng::from_state(state.rng);
     }
+    // Started after a resume's weights are in, so a run that gains --ema
+    // midway averages from where it is; a resumed average is reloaded.
+    let mut average = cfg
+        .ema
+        .map(|d| WeightAverage::new(&varmap, d))
+        .transpose()?;
+    if let (Some(avg), true) = (&mut average, cfg.resume) {
+        let saved = checkpoint::average_path(&cfg.out.join("last.safetensors"));
+        if saved.is_file() {
+            avg.load(&saved)?;
+        }
+    }
     let previous_dropout = dropout_state();
     set_dropout_seed(Some(state.dropout_rng));
     let result = run_epochs(
@@ -190,6 +203,7 @@ pub fn train(
         device,
         &*net,
         &varmap,
+        average.as_ref(),
         &mut adam,
         &mut rng,
         &mut state,
@@ -227,6 +241,7 @@ fn run_epochs(
     device: &Device,
     net: &dyn GraspNet,
     varmap: &VarMap,
+    average: Option<&WeightAverage>,
     adam: &mut Adam,
     rng: &mut Rng,
     state: &mut RunState,
@@ -288,6 +303,9 @@ fn run_epochs(
                     .map_err(|_| Error::invalid("batch preparation thread stopped"))??;
                 let micro = cfg.micro_batch.unwrap_or(cfg.batch_size);
                 let parts = train_step(net, adam, &batch, spec, micro, device)?;
+                if let Some(avg) = average {
+                    avg.update(varmap)?;
+                }
                 for (s, p) in sums.iter_mut().zip(parts.terms) {
                     *s += p;
                 }
@@ -353,6 +371,7 @@ fn run_epochs(
                     .into(),
             },
             init: init.clone(),
+            averaged: None,
             val_accuracy,
             train_loss: Some(record.loss),
         };
@@ -364,6 +383,25 @@ fn run_epochs(
         )?;
         if improved {
             checkpoint::save_weights(varmap, spec, &prov, &cfg.out.join("best.safetensors"))?;
+        }
+        if let Some(avg) = average {
+            let prov = Provenance {
+                averaged: cfg.ema.map(|d| {
+                    format!("exponential moving average of the weights, decay {d} per step")
+                }),
+                ..prov.clone()
+            };
+            for name in [
+                checkpoint::epoch_path(&cfg.out, epoch + 1),
+                cfg.out.join("last.safetensors"),
+            ] {
+                checkpoint::save_weights(
+                    avg.weights(),
+                    spec,
+                    &prov,
+                    &checkpoint::average_path(&name),
+                )?;
+            }
         }
         checkpoint::save_last(&cfg.out, varmap, spec, &prov, &adam.state_tensors(), state)?;
         report::write_csv(&cfg.out.join("log.csv"), &state.history)?;
