@@ -274,8 +274,8 @@ fn cli_train_end_to_end() {
         .starts_with("epoch,step,lr,loss_pos,loss_cos,loss_sin,loss_width,loss,val_accuracy"));
     assert!(lines[1].starts_with("1,1,2.000000e-4,"), "{log}");
     for f in [
-        "loss.png",
-        "val_accuracy.png",
+        "loss.svg",
+        "val_accuracy.svg",
         "epoch_001.safetensors",
         "epoch_002.card.toml",
         "best.safetensors",

@@ -48,7 +48,7 @@ pub struct TrainArgs {
     /// Seed of initialisation, shuffling, augmentation, dropout and the image split.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output directory (checkpoints, log.csv, loss.png, val_accuracy.png).
+    /// Output directory (checkpoints, log.csv, loss.svg, val_accuracy.svg).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Continue the run in this directory from its last checkpoint.

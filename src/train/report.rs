@@ -61,7 +61,7 @@ pub fn write_csv(path: &Path, history: &[EpochRecord]) -> Result<()> {
     std::fs::write(path, s).map_err(|e| Error::io(path, e))
 }
 
-/// `loss.png` (total and per map, log scale) and `val_accuracy.png`.
+/// `loss.svg` (total and per map, log scale) and `val_accuracy.svg`.
 pub fn write_plots(out: &Path, history: &[EpochRecord]) -> Result<()> {
     let pts = |f: fn(&EpochRecord) -> f64| -> Vec<(f64, f64)> {
         history.iter().map(|r| (r.epoch as f64, f(r))).collect()
@@ -73,13 +73,13 @@ pub fn write_plots(out: &Path, history: &[EpochRecord]) -> Result<()> {
         Series::new("sin", [44, 160, 44], pts(|r| r.loss_sin)),
         Series::new("width", [148, 103, 189], pts(|r| r.loss_width)),
     ];
-    line_plot(&out.join("loss.png"), &losses, "train loss", true)?;
+    line_plot(&out.join("loss.svg"), &losses, "train loss", true)?;
     let acc: Vec<(f64, f64)> = history
         .iter()
         .filter_map(|r| r.val_accuracy.map(|a| (r.epoch as f64, a)))
         .collect();
     line_plot(
-        &out.join("val_accuracy.png"),
+        &out.join("val_accuracy.svg"),
         &[Series::new("val accuracy", [214, 39, 40], acc)],
         "validation accuracy",
         false,
