@@ -8,6 +8,7 @@
 //! camera limit filtered out are drawn dashed in [`FILTERED`] and unlabelled.
 
 use image::{Rgb, RgbImage};
+use imageproc::drawing::BresenhamLineIter;
 
 use crate::error::{Error, Result};
 use crate::image_io::Frame;
@@ -132,38 +133,26 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
     }
 }
 
-/// Bresenham from `a` to `b`, both ends included; points off the image are
-/// skipped, so rectangles that leave the frame are drawn as far as they can be.
+/// The pixels from `a` to `b`, both ends included (imageproc's Bresenham
+/// walk); points off the image are skipped, so rectangles that leave the
+/// frame are drawn as far as they can be. Dashes are counted along the major
+/// axis from the end with the smaller coordinate on it.
 fn line(img: &mut RgbImage, a: (i64, i64), b: (i64, i64), c: Rgb<u8>, dashed: bool) {
     // Corners of absurd grasps can be far off; don't walk millions of pixels.
     let lim = 4 * (img.width() as i64 + img.height() as i64);
     if [a.0, a.1, b.0, b.1].iter().any(|v| v.abs() > lim) {
         return;
     }
-    let (dx, dy) = ((b.0 - a.0).abs(), -(b.1 - a.1).abs());
-    let (sx, sy) = ((b.0 - a.0).signum(), (b.1 - a.1).signum());
-    let (mut x, mut y, mut err) = (a.0, a.1, dx + dy);
-    let mut step = 0i64;
-    loop {
-        if !dashed || (step / DASH) % 2 == 0 {
-            put(img, x, y, c);
+    let walk = BresenhamLineIter::new((a.0 as f32, a.1 as f32), (b.0 as f32, b.1 as f32));
+    for (step, (x, y)) in walk.enumerate() {
+        if !dashed || (step as i64 / DASH) % 2 == 0 {
+            put(img, x as i64, y as i64, c);
         }
-        if (x, y) == b {
-            break;
-        }
-        let e2 = 2 * err;
-        if e2 >= dy {
-            err += dy;
-            x += sx;
-        }
-        if e2 <= dx {
-            err += dx;
-            y += sy;
-        }
-        step += 1;
     }
 }
 
+/// Rank labels keep their own 3x5 digits: imageproc's text drawing needs a
+/// font file, and ranks are only ever digits.
 /// 3x5 digit glyphs, one row per `u8` (bit 2 = left column).
 const DIGITS: [[u8; 5]; 10] = [
     [7, 5, 5, 5, 7],
