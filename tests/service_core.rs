@@ -116,11 +116,7 @@ async fn concurrent_detects_batch_and_match_sequential() {
     let text = svc.render_metrics();
     assert!(text.contains("graspd_inferences_total 16\n"), "{text}");
     assert!(text.contains("graspd_model_ready 1\n"));
-    assert_eq!(
-        svc.metrics()
-            .histogram_count("graspd_stage_duration_seconds", &["inference"]),
-        Some(16)
-    );
+    assert_eq!(svc.metrics().stage_total("inference").0, 16);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -352,8 +348,8 @@ async fn past_deadline_is_refused_without_inference() {
     assert_eq!(svc.engine().stats().snapshot().frames, before);
     svc.render_metrics();
     let m = svc.metrics();
-    assert_eq!(m.value("graspd_inferences_total", &[]), Some(before as f64));
-    assert_eq!(m.value("graspd_dropped_total", &["deadline"]), Some(1.0));
+    assert_eq!(m.inferences(), before);
+    assert_eq!(m.dropped("deadline"), 1);
 }
 
 /// Every non-comment line must be `name{labels} value`; labels `k="v"` pairs.

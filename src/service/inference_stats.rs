@@ -72,9 +72,7 @@ impl OutcomeTally {
 }
 
 fn stage(metrics: &Metrics, name: &str) -> CountNs {
-    let (count, seconds) = metrics.histogram_total("graspd_stage_duration_seconds", |l| {
-        l.first().is_some_and(|s| s == name)
-    });
+    let (count, seconds) = metrics.stage_total(name);
     CountNs {
         count,
         ns: (seconds * 1e9).round() as u64,

@@ -1,13 +1,23 @@
-//! A small Prometheus registry of our own: labelled counters, gauges and
-//! fixed-bucket histograms, rendered in the text exposition format (0.0.4).
+//! The service's Prometheus metrics, kept in a `prometheus-client` registry
+//! and rendered in the Prometheus text exposition format (0.0.4), which every
+//! Prometheus scrapes.
 //!
-//! Values the engine already keeps (queue depth, in flight, batch sizes, frames)
-//! are mirrored in at scrape time by [`Metrics::sync_engine`] rather than counted
-//! twice, so the two can never disagree.
+//! Values the engine already keeps (queue depth, in flight, batch sizes,
+//! frames, its drops) are mirrored in at scrape time by
+//! [`Metrics::sync_engine`] and encoded by a collector from that one snapshot,
+//! rather than counted twice, so the two can never disagree.
 
 use std::collections::BTreeMap;
-use std::fmt::Write;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric, NoLabelSet};
+use prometheus_client::metrics::counter::{ConstCounter, Counter};
+use prometheus_client::metrics::family::{Family, MetricConstructor};
+use prometheus_client::metrics::gauge::{ConstGauge, Gauge};
+use prometheus_client::metrics::histogram::Histogram;
+use prometheus_client::metrics::MetricType;
+use prometheus_client::registry::Registry;
 
 use super::StatsSnapshot;
 
@@ -16,45 +26,154 @@ pub const LATENCY_BUCKETS: &[f64] = &[
     0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0,
 ];
 
-#[derive(Clone, Debug, Default)]
-struct Histogram {
-    /// Non-cumulative: `counts[i]` observations fell in `(bounds[i-1], bounds[i]]`,
-    /// the last slot is +Inf.
-    counts: Vec<u64>,
-    sum: f64,
-    count: u64,
+const BATCH_BUCKETS: &[f64] = &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RequestLabels {
+    protocol: String,
+    method: String,
+    code: String,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Kind {
-    Counter,
-    Gauge,
-    Histogram,
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct StageLabels {
+    stage: String,
 }
 
-impl Kind {
-    fn name(self) -> &'static str {
-        match self {
-            Kind::Counter => "counter",
-            Kind::Gauge => "gauge",
-            Kind::Histogram => "histogram",
-        }
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct DropLabels {
+    reason: String,
+}
+
+/// New latency histograms for a family's label sets.
+#[derive(Clone, Debug)]
+struct LatencyHistogram;
+
+impl MetricConstructor<Histogram> for LatencyHistogram {
+    fn new_metric(&self) -> Histogram {
+        Histogram::new(LATENCY_BUCKETS.iter().copied())
     }
 }
 
-struct Family {
-    help: &'static str,
-    kind: Kind,
-    label_names: &'static [&'static str],
-    buckets: &'static [f64],
-    /// Keyed by label values, in `label_names` order.
-    scalars: BTreeMap<Vec<String>, f64>,
-    histograms: BTreeMap<Vec<String>, Histogram>,
+/// What the collector encodes at scrape time: the engine's last snapshot and
+/// the drops the service counts itself.
+#[derive(Debug, Default)]
+struct Mirror {
+    engine: StatsSnapshot,
+    ready: bool,
+    /// The service's drops of the engine's reasons (`deadline` before a frame
+    /// reached the queue), added to the engine's count for that reason.
+    early: Vec<(String, u64)>,
+    /// Drops only the service decides on (e.g. `stale_stream`).
+    service_drops: BTreeMap<String, u64>,
 }
 
-/// The service's metrics. Cheap to update (one short lock); render on scrape.
+impl Mirror {
+    fn dropped(&self) -> BTreeMap<String, u64> {
+        let mut out = self.service_drops.clone();
+        for (reason, engine) in [
+            ("deadline", self.engine.dropped_deadline),
+            ("cancelled", self.engine.dropped_cancelled),
+        ] {
+            let early: u64 = self
+                .early
+                .iter()
+                .filter(|(r, _)| r == reason)
+                .map(|(_, n)| n)
+                .sum();
+            *out.entry(reason.to_string()).or_default() += engine + early;
+        }
+        out
+    }
+}
+
+#[derive(Debug)]
+struct MirrorCollector(Arc<Mutex<Mirror>>);
+
+impl Collector for MirrorCollector {
+    fn encode(&self, mut enc: DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        let m = lock(&self.0);
+        let gauges = [
+            (
+                "graspd_queue_depth",
+                "Frames waiting for a batch.",
+                m.engine.queue_depth as i64,
+            ),
+            (
+                "graspd_in_flight",
+                "Requests admitted to the engine and not yet answered.",
+                m.engine.in_flight as i64,
+            ),
+            (
+                "graspd_model_ready",
+                "1 when the weights are loaded, warm-up is done and the server is not draining.",
+                i64::from(m.ready),
+            ),
+        ];
+        for (name, help, v) in gauges {
+            ConstGauge::new(v).encode(enc.encode_descriptor(
+                name,
+                help,
+                None,
+                MetricType::Gauge,
+            )?)?;
+        }
+        ConstCounter::new(m.engine.frames).encode(enc.encode_descriptor(
+            "graspd_inferences",
+            "Frames that went through the network.",
+            None,
+            MetricType::Counter,
+        )?)?;
+        let mut family = enc.encode_descriptor(
+            "graspd_dropped",
+            "Requests dropped before inference, by reason (deadline, cancelled, stale_stream).",
+            None,
+            MetricType::Counter,
+        )?;
+        for (reason, n) in m.dropped() {
+            ConstCounter::new(n).encode(family.encode_family(&DropLabels { reason })?)?;
+        }
+        // Bucket i of the engine's tally is batch size i + 1.
+        let mut buckets: Vec<(f64, u64)> = BATCH_BUCKETS.iter().map(|&b| (b, 0)).collect();
+        let (mut sum, mut count, mut over) = (0.0, 0, 0);
+        for (i, &n) in m.engine.batches_by_size.iter().enumerate() {
+            let size = (i + 1) as f64;
+            match buckets.iter_mut().find(|(b, _)| size <= *b) {
+                Some((_, c)) => *c += n,
+                None => over += n,
+            }
+            sum += size * n as f64;
+            count += n;
+        }
+        buckets.push((f64::INFINITY, over));
+        enc.encode_descriptor(
+            "graspd_batch_size",
+            "Frames per forward pass.",
+            None,
+            MetricType::Histogram,
+        )?
+        .encode_histogram::<NoLabelSet>(sum, count, &buckets, None)
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // Metrics are best effort: a panic elsewhere must not stop scrapes.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The service's metrics. Cheap to update (atomics, or one short lock for a
+/// new label set); encoded on scrape.
 pub struct Metrics {
-    families: Mutex<BTreeMap<&'static str, Family>>,
+    registry: Registry,
+    requests: Family<RequestLabels, Counter>,
+    request_duration: Family<RequestLabels, Histogram, LatencyHistogram>,
+    stage_duration: Family<StageLabels, Histogram, LatencyHistogram>,
+    admitted: Gauge,
+    mirror: Arc<Mutex<Mirror>>,
+    /// Per stage, observations and summed seconds, for OIP's statistics:
+    /// prometheus-client's histograms do not expose their sum and count
+    /// outside its test-util feature.
+    stage_totals: Mutex<BTreeMap<String, (u64, f64)>>,
 }
 
 impl Default for Metrics {
@@ -63,329 +182,134 @@ impl Default for Metrics {
     }
 }
 
-const BATCH_BUCKETS: &[f64] = &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
-
-/// name, help, kind, label names, histogram buckets.
-type Def = (
-    &'static str,
-    &'static str,
-    Kind,
-    &'static [&'static str],
-    &'static [f64],
-);
-
 impl Metrics {
     pub fn new() -> Metrics {
-        let m = Metrics {
-            families: Mutex::new(BTreeMap::new()),
-        };
-        use Kind::*;
-        let defs: [Def; 10] = [
-            (
-                "graspd_requests_total",
-                "Requests answered, by protocol, method and status code.",
-                Counter,
-                &["protocol", "method", "code"],
-                &[],
-            ),
-            (
-                "graspd_request_duration_seconds",
-                "Request latency from arrival to answer, by protocol, method and status code \
-                 (so rejections' latency shows apart from answers').",
-                Histogram,
-                &["protocol", "method", "code"],
-                LATENCY_BUCKETS,
-            ),
-            (
-                "graspd_stage_duration_seconds",
-                "Time per request in each stage (decode, queue, inference, postprocess).",
-                Histogram,
-                &["stage"],
-                LATENCY_BUCKETS,
-            ),
-            (
-                "graspd_batch_size",
-                "Frames per forward pass.",
-                Histogram,
-                &[],
-                BATCH_BUCKETS,
-            ),
-            (
-                "graspd_inferences_total",
-                "Frames that went through the network.",
-                Counter,
-                &[],
-                &[],
-            ),
-            (
-                "graspd_queue_depth",
-                "Frames waiting for a batch.",
-                Gauge,
-                &[],
-                &[],
-            ),
-            (
-                "graspd_in_flight",
-                "Requests admitted to the engine and not yet answered.",
-                Gauge,
-                &[],
-                &[],
-            ),
-            (
-                "graspd_admitted",
-                "Unary detect requests past the front door's admission (reading their body, \
-                 decoding, queued or running); at batching.max_in_flight new ones are refused \
-                 from their headers.",
-                Gauge,
-                &[],
-                &[],
-            ),
-            (
-                "graspd_model_ready",
-                "1 when the weights are loaded, warm-up is done and the server is not draining.",
-                Gauge,
-                &[],
-                &[],
-            ),
-            (
-                "graspd_dropped_total",
-                "Requests dropped before inference, by reason (deadline, cancelled, stale_stream).",
-                Counter,
-                &["reason"],
-                &[],
-            ),
-        ];
-        {
-            let mut f = m.lock();
-            for (name, help, kind, label_names, buckets) in defs {
-                f.insert(
-                    name,
-                    Family {
-                        help,
-                        kind,
-                        label_names,
-                        buckets,
-                        scalars: BTreeMap::new(),
-                        histograms: BTreeMap::new(),
-                    },
-                );
-            }
+        let mut registry = Registry::default();
+        let requests = Family::<RequestLabels, Counter>::default();
+        registry.register(
+            "graspd_requests",
+            "Requests answered, by protocol, method and status code.",
+            requests.clone(),
+        );
+        let request_duration = Family::new_with_constructor(LatencyHistogram);
+        registry.register(
+            "graspd_request_duration_seconds",
+            "Request latency from arrival to answer, by protocol, method and status code \
+             (so rejections' latency shows apart from answers').",
+            request_duration.clone(),
+        );
+        let stage_duration = Family::new_with_constructor(LatencyHistogram);
+        registry.register(
+            "graspd_stage_duration_seconds",
+            "Time per request in each stage (decode, queue, inference, postprocess).",
+            stage_duration.clone(),
+        );
+        let admitted = Gauge::default();
+        registry.register(
+            "graspd_admitted",
+            "Unary detect requests past the front door's admission (reading their body, \
+             decoding, queued or running); at batching.max_in_flight new ones are refused \
+             from their headers.",
+            admitted.clone(),
+        );
+        let mirror = Arc::new(Mutex::new(Mirror::default()));
+        registry.register_collector(Box::new(MirrorCollector(mirror.clone())));
+        Metrics {
+            registry,
+            requests,
+            request_duration,
+            stage_duration,
+            admitted,
+            mirror,
+            stage_totals: Mutex::new(BTreeMap::new()),
         }
-        m.set_gauge("graspd_model_ready", &[], 0.0);
-        m
-    }
-
-    fn lock(&self) -> MutexGuard<'_, BTreeMap<&'static str, Family>> {
-        // Metrics are best effort: a panic elsewhere must not stop scrapes.
-        self.families.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    fn with_family(
-        &self,
-        name: &str,
-        labels: &[&str],
-        kind: Kind,
-        f: impl FnOnce(&mut Family, Vec<String>),
-    ) {
-        let mut fams = self.lock();
-        // A misnamed metric is a bug in the caller, but never worth failing a request over.
-        let Some(fam) = fams.get_mut(name) else {
-            debug_assert!(false, "metric {name} is not registered");
-            return;
-        };
-        if fam.kind != kind || fam.label_names.len() != labels.len() {
-            debug_assert!(
-                false,
-                "metric {name}: used as {kind:?} with {} labels",
-                labels.len()
-            );
-            return;
-        }
-        f(fam, labels.iter().map(|s| s.to_string()).collect())
-    }
-
-    /// Adds `v` to a counter.
-    pub fn inc_counter(&self, name: &str, labels: &[&str], v: f64) {
-        self.with_family(name, labels, Kind::Counter, |f, key| {
-            *f.scalars.entry(key).or_insert(0.0) += v;
-        });
-    }
-
-    /// Sets a counter mirrored from a monotonic source (the engine's own counts).
-    fn set_counter(&self, name: &str, labels: &[&str], v: f64) {
-        self.with_family(name, labels, Kind::Counter, |f, key| {
-            f.scalars.insert(key, v);
-        });
-    }
-
-    pub fn set_gauge(&self, name: &str, labels: &[&str], v: f64) {
-        self.with_family(name, labels, Kind::Gauge, |f, key| {
-            f.scalars.insert(key, v);
-        });
-    }
-
-    pub fn observe(&self, name: &str, labels: &[&str], v: f64) {
-        self.with_family(name, labels, Kind::Histogram, |f, key| {
-            let n = f.buckets.len() + 1;
-            let slot = f.buckets.iter().position(|&b| v <= b).unwrap_or(n - 1);
-            let h = f.histograms.entry(key).or_insert_with(|| Histogram {
-                counts: vec![0; n],
-                ..Histogram::default()
-            });
-            h.counts[slot] += 1;
-            h.sum += v;
-            h.count += 1;
-        });
-    }
-
-    /// The current value of a counter or gauge (tests, readiness logic).
-    pub fn value(&self, name: &str, labels: &[&str]) -> Option<f64> {
-        let key: Vec<String> = labels.iter().map(|s| s.to_string()).collect();
-        self.lock().get(name)?.scalars.get(&key).copied()
-    }
-
-    /// Observations in a histogram series.
-    pub fn histogram_count(&self, name: &str, labels: &[&str]) -> Option<u64> {
-        let key: Vec<String> = labels.iter().map(|s| s.to_string()).collect();
-        Some(self.lock().get(name)?.histograms.get(&key)?.count)
-    }
-
-    /// Observations and their sum over every series of a histogram whose
-    /// labels `keep` accepts (label values in the family's label order).
-    pub fn histogram_total(&self, name: &str, keep: impl Fn(&[String]) -> bool) -> (u64, f64) {
-        let families = self.lock();
-        let Some(f) = families.get(name) else {
-            return (0, 0.0);
-        };
-        f.histograms
-            .iter()
-            .filter(|(labels, _)| keep(labels))
-            .fold((0, 0.0), |(n, s), (_, h)| (n + h.count, s + h.sum))
     }
 
     pub fn record_request(&self, protocol: &str, method: &str, code: &str, seconds: f64) {
-        self.inc_counter("graspd_requests_total", &[protocol, method, code], 1.0);
-        self.observe(
-            "graspd_request_duration_seconds",
-            &[protocol, method, code],
-            seconds,
-        );
+        let labels = RequestLabels {
+            protocol: protocol.into(),
+            method: method.into(),
+            code: code.into(),
+        };
+        self.requests.get_or_create(&labels).inc();
+        self.request_duration
+            .get_or_create(&labels)
+            .observe(seconds);
     }
 
     pub fn record_stage(&self, stage: &str, seconds: f64) {
-        self.observe("graspd_stage_duration_seconds", &[stage], seconds);
+        self.stage_duration
+            .get_or_create(&StageLabels {
+                stage: stage.into(),
+            })
+            .observe(seconds);
+        let mut totals = lock(&self.stage_totals);
+        let (n, sum) = totals.entry(stage.to_string()).or_default();
+        (*n, *sum) = (*n + 1, *sum + seconds);
     }
 
     /// Drops the service decides on itself, e.g. `stale_stream`. Not for `deadline` or
     /// `cancelled`: those are mirrored from the engine by [`Self::sync_engine`].
     pub fn record_drop(&self, reason: &str) {
-        self.inc_counter("graspd_dropped_total", &[reason], 1.0);
+        *lock(&self.mirror)
+            .service_drops
+            .entry(reason.to_string())
+            .or_default() += 1;
     }
 
-    /// Mirrors the engine's counters in. `local_drops` are the service's own drops
-    /// by reason, added to the engine's for the same reason.
-    pub fn sync_engine(&self, s: &StatsSnapshot, ready: bool, local_drops: &[(&str, u64)]) {
-        self.set_gauge("graspd_queue_depth", &[], s.queue_depth as f64);
-        self.set_gauge("graspd_in_flight", &[], s.in_flight as f64);
-        self.set_gauge("graspd_model_ready", &[], if ready { 1.0 } else { 0.0 });
-        self.set_counter("graspd_inferences_total", &[], s.frames as f64);
-        for (reason, engine) in [
-            ("deadline", s.dropped_deadline),
-            ("cancelled", s.dropped_cancelled),
-        ] {
-            let local: u64 = local_drops
-                .iter()
-                .filter(|(r, _)| *r == reason)
-                .map(|(_, n)| n)
-                .sum();
-            self.set_counter("graspd_dropped_total", &[reason], (engine + local) as f64);
-        }
-        let mut fams = self.lock();
-        let fam = fams.get_mut("graspd_batch_size").expect("registered");
-        let mut h = Histogram {
-            counts: vec![0; fam.buckets.len() + 1],
-            ..Histogram::default()
+    /// Requests past the front door's admission, set at scrape time.
+    pub fn set_admitted(&self, n: usize) {
+        self.admitted.set(n as i64);
+    }
+
+    /// Mirrors the engine's counters in. `early` are the service's own drops
+    /// of the engine's reasons, added to the engine's for the same reason.
+    pub fn sync_engine(&self, s: &StatsSnapshot, ready: bool, early: &[(&str, u64)]) {
+        let mut m = lock(&self.mirror);
+        m.engine = s.clone();
+        m.ready = ready;
+        m.early = early.iter().map(|&(r, n)| (r.to_string(), n)).collect();
+    }
+
+    /// Requests answered with this protocol, method and code.
+    pub fn requests(&self, protocol: &str, method: &str, code: &str) -> u64 {
+        let labels = RequestLabels {
+            protocol: protocol.into(),
+            method: method.into(),
+            code: code.into(),
         };
-        for (i, &n) in s.batches_by_size.iter().enumerate() {
-            let size = (i + 1) as f64;
-            let slot = fam
-                .buckets
-                .iter()
-                .position(|&b| size <= b)
-                .unwrap_or(fam.buckets.len());
-            h.counts[slot] += n;
-            h.sum += size * n as f64;
-            h.count += n;
-        }
-        fam.histograms.insert(Vec::new(), h);
+        self.requests.get(&labels).map_or(0, |c| c.get())
     }
 
-    /// The Prometheus text exposition format.
+    /// Observations of a stage and their summed seconds.
+    pub fn stage_total(&self, stage: &str) -> (u64, f64) {
+        lock(&self.stage_totals)
+            .get(stage)
+            .copied()
+            .unwrap_or((0, 0.0))
+    }
+
+    /// Drops by reason as last mirrored (engine and service together).
+    pub fn dropped(&self, reason: &str) -> u64 {
+        lock(&self.mirror)
+            .dropped()
+            .get(reason)
+            .copied()
+            .unwrap_or(0)
+    }
+
+    /// Frames through the network as last mirrored.
+    pub fn inferences(&self) -> u64 {
+        lock(&self.mirror).engine.frames
+    }
+
+    /// The Prometheus text exposition format (0.0.4).
     pub fn render(&self) -> String {
-        let fams = self.lock();
         let mut out = String::new();
-        for (name, f) in fams.iter() {
-            let _ = writeln!(out, "# HELP {name} {}", escape_help(f.help));
-            let _ = writeln!(out, "# TYPE {name} {}", f.kind.name());
-            for (key, v) in &f.scalars {
-                let _ = writeln!(
-                    out,
-                    "{name}{} {}",
-                    labels(f.label_names, key, None),
-                    num(*v)
-                );
-            }
-            for (key, h) in &f.histograms {
-                let mut cum = 0;
-                for (i, c) in h.counts.iter().enumerate() {
-                    cum += c;
-                    let le = f.buckets.get(i).map_or("+Inf".to_string(), |b| num(*b));
-                    let l = labels(f.label_names, key, Some(&le));
-                    let _ = writeln!(out, "{name}_bucket{l} {cum}");
-                }
-                let l = labels(f.label_names, key, None);
-                let _ = writeln!(out, "{name}_sum{l} {}", num(h.sum));
-                let _ = writeln!(out, "{name}_count{l} {}", h.count);
-            }
-        }
+        // Writing into a String cannot fail.
+        let _ = prometheus_client::encoding::prometheus_text::encode(&mut out, &self.registry);
         out
     }
-}
-
-fn num(v: f64) -> String {
-    if v.is_nan() {
-        "NaN".into()
-    } else if v.is_infinite() {
-        if v > 0.0 { "+Inf" } else { "-Inf" }.into()
-    } else {
-        format!("{v}")
-    }
-}
-
-fn labels(names: &[&str], values: &[String], le: Option<&str>) -> String {
-    let mut parts: Vec<String> = names
-        .iter()
-        .zip(values)
-        .map(|(n, v)| format!("{n}=\"{}\"", escape_label(v)))
-        .collect();
-    if let Some(le) = le {
-        parts.push(format!("le=\"{le}\""));
-    }
-    if parts.is_empty() {
-        String::new()
-    } else {
-        format!("{{{}}}", parts.join(","))
-    }
-}
-
-fn escape_label(v: &str) -> String {
-    v.replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
-}
-
-fn escape_help(v: &str) -> String {
-    v.replace('\\', "\\\\").replace('\n', "\\n")
 }
 
 #[cfg(test)]
@@ -398,7 +322,8 @@ mod tests {
         for v in [0.0004, 0.0005, 0.003, 50.0] {
             m.record_stage("decode", v);
         }
-        m.inc_counter("graspd_requests_total", &["http", "detect", "4\"0\\0"], 2.0);
+        m.record_request("http", "detect", "4\"0\\0", 0.1);
+        m.record_request("http", "detect", "4\"0\\0", 0.2);
         let text = m.render();
         for line in [
             "graspd_stage_duration_seconds_bucket{stage=\"decode\",le=\"0.0005\"} 2",
@@ -439,7 +364,7 @@ mod tests {
             "graspd_batch_size_bucket{le=\"1\"} 2",
             "graspd_batch_size_bucket{le=\"2\"} 2",
             "graspd_batch_size_bucket{le=\"4\"} 3",
-            "graspd_batch_size_sum 5",
+            "graspd_batch_size_sum 5.0",
             "graspd_batch_size_count 3",
             "graspd_dropped_total{reason=\"deadline\"} 6",
             "graspd_dropped_total{reason=\"cancelled\"} 1",

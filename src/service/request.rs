@@ -188,8 +188,7 @@ impl DetectService {
     /// `/metrics`: the engine's counters mirrored in, then rendered.
     pub fn render_metrics(&self) -> String {
         let i = &self.inner;
-        i.metrics
-            .set_gauge("graspd_admitted", &[], self.admitted() as f64);
+        i.metrics.set_admitted(self.admitted());
         let early = i.early_deadline_drops.load(Ordering::Relaxed);
         i.metrics.sync_engine(
             &i.engine.stats().snapshot(),
