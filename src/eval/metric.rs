@@ -2,6 +2,10 @@
 //! `GraspRectangle.iou`, `Grasp.max_iou`): a predicted rectangle matches a ground-truth
 //! one when their angles differ by at most 30 degrees (modulo pi) and the IoU of
 //! their rasterised polygons (skimage `draw.polygon`, pixel counts) exceeds 0.25.
+//!
+//! The polygon rasterisation is our own code on purpose: imageproc's
+//! `draw_polygon` fills by another pixel-centre rule (and includes the edges), so
+//! its pixel counts, and the published accuracies the tests reproduce, differ.
 
 use crate::data::rect::{polygon_pixels, wrap_half_pi};
 use crate::data::GraspRect;

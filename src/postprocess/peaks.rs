@@ -16,6 +16,9 @@
 //! 7. at most `num_peaks` are returned.
 //!
 //! NaN pixels are never candidates (NaN never equals the window maximum).
+//!
+//! Our own code on purpose: no crate reproduces these tie rules, and they decide
+//! which grasps the reference returns.
 
 use crate::map::Map2;
 

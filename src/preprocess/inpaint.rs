@@ -7,6 +7,11 @@
 //! (a coarse pixel is valid when any of its 2x2 children is, with their mean), the
 //! result seeds the holes of the finer grid, and a few Gauss-Seidel sweeps over the
 //! hole pixels finish each level.
+//!
+//! Our own code: no maintained pure-Rust crate inpaints depth (imageproc has no
+//! inpainting; OpenCV's `inpaint` would bring the C++ library and its bindings
+//! into every build), and the harmonic fill is the behaviour docs/preprocessing.md
+//! specifies and the tests check.
 
 /// Gauss-Seidel sweeps per pyramid level; the finest level gets more, it matters most.
 const SWEEPS: usize = 12;

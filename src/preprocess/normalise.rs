@@ -7,6 +7,9 @@
 //! Cornell reference took the mean of a strided crop view, which numpy sums through
 //! its 8192-element iteration buffer (pairwise per buffer, buffers added in turn); that
 //! mean differs from ours by one float32 ulp.
+//!
+//! Our own code on purpose: a plain or Kahan sum gives another float32 mean, and
+//! the network input would no longer be bit-identical to the references'.
 
 /// numpy's pairwise summation (8 accumulators, blocks of 128), in the element
 /// type itself as numpy does for float32 and float64 arrays.

@@ -14,6 +14,11 @@
 //!
 //! Only the filtered values the zoom actually reads are computed, which keeps a
 //! 1024x1024 -> 224x224 resize to a few milliseconds.
+//!
+//! Our own code on purpose: `image::imageops::resize` and `fast_image_resize`
+//! filter differently (no Gaussian pre-filter, other edge modes and rounding),
+//! and a one-ulp difference in the network input moves the published networks'
+//! outputs away from the PyTorch reference numbers the tests compare against.
 
 /// Precision the reference stores intermediate images in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
