@@ -3,9 +3,10 @@
 //! one when their angles differ by at most 30 degrees (modulo pi) and the IoU of
 //! their rasterised polygons (skimage `draw.polygon`, pixel counts) exceeds 0.25.
 //!
-//! The polygon rasterisation is our own code on purpose: imageproc's
-//! `draw_polygon` fills by another pixel-centre rule (and includes the edges), so
-//! its pixel counts, and the published accuracies the tests reproduce, differ.
+//! The polygon rasterisation is our own code on purpose: the IoU is a ratio of
+//! pixel counts, so which boundary pixels count must be skimage's rule, which
+//! general polygon fills (imageproc's `draw_polygon`) do not promise; the
+//! published accuracies the tests reproduce depend on it.
 
 use crate::data::rect::{polygon_pixels, wrap_half_pi};
 use crate::data::GraspRect;

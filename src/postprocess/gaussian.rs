@@ -3,9 +3,10 @@
 //! one 1-D pass per axis (rows axis first), each accumulated in f64 and stored
 //! as f32 before the next pass, exactly as scipy's line buffers do.
 //!
-//! Our own code on purpose: imageproc's `gaussian_blur_f32` uses another kernel
-//! radius, edge mode and accumulation order, and the post-processed maps decide
-//! which peaks (grasps) come out, so they must equal scipy's bit for bit.
+//! Our own code on purpose: general blurs (imageproc's `gaussian_blur_f32`) do
+//! not promise scipy's kernel radius, `nearest` edges and accumulation order, and
+//! the filtered maps decide which peaks (grasps) come out, so they must equal
+//! scipy's bit for bit.
 
 use crate::error::{Error, Result};
 use crate::map::Map2;
