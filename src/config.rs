@@ -1,5 +1,6 @@
 //! `graspd serve` configuration: one typed struct, filled in this order, each
-//! layer overriding the one before: built-in defaults, the TOML file
+//! layer overriding the one before (figment merges the first three, `env.rs`):
+//! built-in defaults, the TOML file
 //! (`config/graspd.toml`), environment variables `GRASPD_<SECTION>_<KEY>` (e.g.
 //! `GRASPD_BATCHING_MAX_BATCH_SIZE=4`), then the command line's [`Overrides`].
 //! [`Config::validate`] runs last, so a bad value from any layer is caught with
@@ -19,7 +20,6 @@ use crate::service::EngineConfig;
 
 mod env;
 mod security;
-pub use env::KEYS;
 pub use security::SecurityConfig;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -207,13 +207,15 @@ impl Default for CamerasConfig {
     }
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LogFormat {
     #[default]
     Text,
     Json,
 }
+
+crate::model::spec::deserialize_via_from_str!(LogFormat);
 
 impl FromStr for LogFormat {
     type Err = Error;
@@ -308,11 +310,7 @@ impl Config {
         env: impl IntoIterator<Item = (String, String)>,
         overrides: &Overrides,
     ) -> Result<Config> {
-        let mut cfg = match file {
-            Some(path) => Config::read_file(path)?,
-            None => Config::default(),
-        };
-        cfg.apply_env(env)?;
+        let mut cfg = env::extract(file, env)?;
         cfg.apply_overrides(overrides);
         cfg.validate()?;
         Ok(cfg)
@@ -331,13 +329,6 @@ impl Config {
 
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("config serialises")
-    }
-
-    /// Applies `GRASPD_<SECTION>_<KEY>` variables. Other `GRASPD_` variables
-    /// (e.g. `GRASPD_SHARED`) are not config and are ignored, but one that names
-    /// a config section with an unknown key is an error: it is almost surely a typo.
-    pub fn apply_env(&mut self, env: impl IntoIterator<Item = (String, String)>) -> Result<()> {
-        env::apply(self, env)
     }
 
     pub fn apply_overrides(&mut self, o: &Overrides) {

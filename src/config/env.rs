@@ -1,164 +1,115 @@
-//! `GRASPD_<SECTION>_<KEY>` environment overrides: one typed setter per key,
-//! generated from a single list so the parser and [`KEYS`] cannot disagree.
+//! The configuration's layers, merged by `figment`: the TOML file, then
+//! `GRASPD_<SECTION>_<KEY>` environment variables, deserialised once into
+//! [`Config`] (whose `#[serde(default)]` supplies the built-in defaults).
+//! figment's errors name the key and the layer it came from (the file's path,
+//! or the variable's name).
+//!
+//! The environment layer is a small provider over explicit `(name, value)`
+//! pairs rather than figment's `Env`, for two reasons: `Config::load_from`
+//! takes the environment as an argument (tests, embedding), and keys hold
+//! underscores (`server.http_addr`), so only the first `_` after the section
+//! separates section and key.
 
-use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::Path;
 
-use super::{Config, LogFormat, ENV_PREFIX};
+use figment::providers::{Format, Toml};
+use figment::value::{Dict, Empty, Map, Value};
+use figment::{Figment, Metadata, Profile, Provider};
+
+use super::{Config, ENV_PREFIX};
 use crate::error::{Error, Result};
-use crate::model::spec::{Arch, McfgVariant, Modality};
 
-pub(super) fn apply(
-    cfg: &mut Config,
+/// `file` (if any) and then `env`, deserialised into a `Config` (not yet
+/// validated).
+pub(super) fn extract(
+    file: Option<&Path>,
     env: impl IntoIterator<Item = (String, String)>,
-) -> Result<()> {
-    for (name, value) in env {
-        let Some(rest) = name.strip_prefix(ENV_PREFIX) else {
-            continue;
-        };
-        let rest = rest.to_ascii_lowercase();
-        let Some((section, key)) = rest.split_once('_') else {
-            continue;
-        };
-        if !SECTIONS.contains(&section) {
-            continue;
-        }
-        match set_key(cfg, section, key, value.trim()) {
-            Ok(true) => {}
-            Ok(false) => {
-                let known: Vec<&str> = KEYS
-                    .iter()
-                    .filter(|(s, _)| *s == section)
-                    .map(|(_, k)| *k)
-                    .collect();
-                return Err(Error::Config(format!(
-                    "environment variable {name}: no config key {section}.{key} \
-                     (keys in [{section}]: {})",
-                    known.join(", ")
-                )));
-            }
-            Err(why) => {
-                return Err(Error::Config(format!(
-                    "environment variable {name}: invalid value '{value}' \
-                     for {section}.{key}: {why}"
-                )));
-            }
-        }
+) -> Result<Config> {
+    let mut fig = Figment::new();
+    if let Some(path) = file {
+        // figment treats a missing file as empty; a named file must exist.
+        std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+        fig = fig.merge(Toml::file_exact(path));
     }
-    Ok(())
+    fig.merge(EnvLayer::new(env))
+        .extract()
+        .map_err(|e| Error::Config(describe(e)))
 }
 
-/// Parses one environment value into a config field's type.
-trait EnvValue: Sized {
-    fn parse_env(s: &str) -> std::result::Result<Self, String>;
+/// Every error figment found, one per line, each naming its key and layer.
+fn describe(e: figment::Error) -> String {
+    e.into_iter()
+        .map(|e| e.to_string())
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
-macro_rules! env_from_str {
-    ($($t:ty),*) => {$(
-        impl EnvValue for $t {
-            fn parse_env(s: &str) -> std::result::Result<Self, String> {
-                s.parse::<$t>().map_err(|e| e.to_string())
-            }
-        }
-    )*};
+/// `GRASPD_<SECTION>_<KEY>` variables whose section is a config section. Other
+/// `GRASPD_` variables (`GRASPD_SHARED`, `GRASPD_THREADS`) are not config and
+/// are left out; a config section with an unknown key reaches the
+/// deserialiser, which refuses it (almost surely a typo) and lists the keys.
+struct EnvLayer {
+    /// (section, key, value) in the order given.
+    vars: Vec<(String, String, String)>,
+    /// The built-in defaults as a table: which sections exist, and which keys
+    /// hold strings (their values are taken verbatim, never as numbers).
+    defaults: toml::Table,
 }
-env_from_str!(
-    i32,
-    u32,
-    u64,
-    usize,
-    f32,
-    f64,
-    String,
-    PathBuf,
-    bool,
-    Arch,
-    McfgVariant,
-    Modality,
-    LogFormat
-);
 
-impl EnvValue for SocketAddr {
-    fn parse_env(s: &str) -> std::result::Result<Self, String> {
-        s.parse()
-            .map_err(|e| format!("{e} (expected IP:PORT, e.g. 0.0.0.0:8080)"))
+impl EnvLayer {
+    fn new(env: impl IntoIterator<Item = (String, String)>) -> EnvLayer {
+        let defaults = toml::Table::try_from(Config::default()).expect("config serialises");
+        let vars = env
+            .into_iter()
+            .filter_map(|(name, value)| {
+                let rest = name.strip_prefix(ENV_PREFIX)?.to_ascii_lowercase();
+                let (section, key) = rest.split_once('_')?;
+                defaults.get(section)?.as_table()?;
+                Some((section.to_string(), key.to_string(), value))
+            })
+            .collect();
+        EnvLayer { vars, defaults }
     }
-}
 
-/// An empty value clears an optional key (back to the preset or embedded default).
-impl<T: EnvValue> EnvValue for Option<T> {
-    fn parse_env(s: &str) -> std::result::Result<Self, String> {
-        if s.is_empty() {
-            Ok(None)
-        } else {
-            T::parse_env(s).map(Some)
+    /// An environment value as figment data: verbatim for string keys; empty
+    /// clears an optional key (back to its preset or embedded default);
+    /// otherwise parsed (numbers, booleans, else a string).
+    fn value(&self, section: &str, key: &str, raw: &str) -> Value {
+        let default = self.defaults[section].as_table().and_then(|t| t.get(key));
+        let raw = raw.trim();
+        match default {
+            Some(toml::Value::String(_)) => Value::from(raw.to_string()),
+            _ if raw.is_empty() => Value::from(Empty::None),
+            _ => raw.parse().expect("figment's value parser is infallible"),
         }
     }
 }
 
-const SECTIONS: [&str; 8] = [
-    "server", "model", "batching", "limits", "cameras", "logging", "security", "tracing",
-];
+impl Provider for EnvLayer {
+    fn metadata(&self) -> Metadata {
+        Metadata::named("environment variable").interpolater(|_, path: &[&str]| {
+            let (section, key) = match path {
+                [.., section, key] => (*section, *key),
+                [only] => (*only, ""),
+                [] => ("", ""),
+            };
+            let var = format!("{ENV_PREFIX}{section}_{key}").to_ascii_uppercase();
+            format!("{var} ({section}.{key})")
+        })
+    }
 
-macro_rules! config_keys {
-    ($($section:ident . $key:ident),* $(,)?) => {
-        /// Every `(section, key)`: what `GRASPD_<SECTION>_<KEY>` can set.
-        pub const KEYS: &[(&str, &str)] = &[$((stringify!($section), stringify!($key))),*];
-
-        fn set_key(
-            cfg: &mut Config,
-            section: &str,
-            key: &str,
-            value: &str,
-        ) -> std::result::Result<bool, String> {
-            $(
-                if section == stringify!($section) && key == stringify!($key) {
-                    cfg.$section.$key = EnvValue::parse_env(value)?;
-                    return Ok(true);
-                }
-            )*
-            Ok(false)
+    fn data(&self) -> std::result::Result<Map<Profile, Dict>, figment::Error> {
+        let mut root = Dict::new();
+        for (section, key, raw) in &self.vars {
+            let value = self.value(section, key, raw);
+            let Value::Dict(_, table) = root
+                .entry(section.clone())
+                .or_insert_with(|| Value::from(Dict::new()))
+            else {
+                unreachable!("sections are dictionaries");
+            };
+            table.insert(key.clone(), value);
         }
-    };
+        Ok(Profile::Default.collect(root))
+    }
 }
-
-config_keys!(
-    server.http_addr,
-    server.grpc_addr,
-    server.drain_timeout_ms,
-    server.max_body_bytes,
-    server.threads,
-    server.inference_nice,
-    model.arch,
-    model.variant,
-    model.modality,
-    model.weights,
-    model.input_size,
-    model.channel_size,
-    model.width_scale,
-    batching.max_batch_size,
-    batching.max_wait_ms,
-    batching.queue_capacity,
-    batching.max_in_flight,
-    limits.max_image_pixels,
-    limits.default_top_k,
-    limits.max_top_k,
-    limits.default_deadline_ms,
-    limits.max_deadline_ms,
-    cameras.dir,
-    cameras.read_only,
-    cameras.watch_poll_ms,
-    logging.level,
-    logging.format,
-    security.tls_cert,
-    security.tls_key,
-    security.client_ca,
-    security.tokens_file,
-    security.tokens,
-    security.rate_limit_per_s,
-    security.rate_limit_burst,
-    security.insecure,
-    tracing.otlp_endpoint,
-    tracing.service_name,
-    security.reload_poll_ms,
-);

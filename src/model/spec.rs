@@ -9,7 +9,52 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+/// Deserialises a name through its `FromStr`, so a config file, an
+/// environment variable, a model card and the command line all accept the
+/// same spellings (case, aliases) with the same error message. A number is
+/// read as its decimal text (`variant = 2` is `"2"`, i.e. variant ii).
+pub(crate) fn deserialize_from_str<'de, D, T>(d: D) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: FromStr,
+    T::Err: fmt::Display,
+{
+    struct Text;
+    impl serde::de::Visitor<'_> for Text {
+        type Value = String;
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a name")
+        }
+        fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<String, E> {
+            Ok(v.to_string())
+        }
+        fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<String, E> {
+            Ok(v.to_string())
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<String, E> {
+            Ok(v.to_string())
+        }
+    }
+    d.deserialize_any(Text)?
+        .parse()
+        .map_err(serde::de::Error::custom)
+}
+
+/// `Deserialize` through `FromStr` (see [`deserialize_from_str`]).
+macro_rules! deserialize_via_from_str {
+    ($($t:ty),*) => {$(
+        impl<'de> Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                $crate::model::spec::deserialize_from_str(d)
+            }
+        }
+    )*};
+}
+pub(crate) use deserialize_via_from_str;
+
+deserialize_via_from_str!(Arch, McfgVariant, Modality);
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Arch {
     /// MCFG-Net (Huang et al., Technologies 2025).
@@ -59,7 +104,7 @@ impl FromStr for Arch {
 }
 
 /// MCFG-Net ablation variants (paper, Table "ablation"): which modules are on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum McfgVariant {
     /// MSFEM and CFAM.
@@ -119,7 +164,7 @@ impl FromStr for McfgVariant {
 }
 
 /// Which images the network sees. Channel order is always [depth, R, G, B].
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Modality {
     #[default]
