@@ -30,9 +30,16 @@ import pathlib, re, sys, tomllib
 import yaml
 
 root = pathlib.Path(".")
-keys = set(re.findall(r"^\s+(\w+)\.(\w+),\s*$", (root / "src/config/env.rs").read_text(), re.M))
-if len(keys) < 10:
-    sys.exit(f"could not read the config key list from src/config/env.rs ({len(keys)} keys)")
+# The keys are the fields of the config structs: [section] -> struct named by
+# `pub section: SectionConfig,` in `Config`, key -> its `pub key:` fields
+# (figment fills exactly these from the file and GRASPD_<SECTION>_<KEY>).
+src = (root / "src/config.rs").read_text() + (root / "src/config/security.rs").read_text()
+structs = dict(re.findall(r"^pub struct (\w+) \{(.*?)^\}", src, re.M | re.S))
+fields = lambda body: re.findall(r"^\s+pub (\w+):", body, re.M)
+sections = re.findall(r"^\s+pub (\w+): (\w+),", structs.get("Config", ""), re.M)
+keys = {(sec, key) for sec, ty in sections for key in fields(structs.get(ty, ""))}
+if len(sections) < 8 or len(keys) < 30:
+    sys.exit(f"could not read the config keys from src/config.rs ({len(sections)} sections, {len(keys)} keys)")
 problems = []
 cm = yaml.safe_load((root / "deploy/k8s/configmap.yaml").read_text())["data"]
 cfg = tomllib.loads(cm["graspd.toml"])
