@@ -243,9 +243,14 @@ impl Metrics {
                 stage: stage.into(),
             })
             .observe(seconds);
+        // Four stages per request: allocate the name only the first time.
         let mut totals = lock(&self.stage_totals);
-        let (n, sum) = totals.entry(stage.to_string()).or_default();
-        (*n, *sum) = (*n + 1, *sum + seconds);
+        match totals.get_mut(stage) {
+            Some((n, sum)) => (*n, *sum) = (*n + 1, *sum + seconds),
+            None => {
+                totals.insert(stage.to_string(), (1, seconds));
+            }
+        }
     }
 
     /// Drops the service decides on itself, e.g. `stale_stream`. Not for `deadline` or
