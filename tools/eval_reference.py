@@ -14,7 +14,7 @@ classes and evaluation of dougsm/ggcnn and skumra/robotic-grasping:
   (`Grasp.max_iou` -> `GraspRectangle.iou`, angle gate pi/6, IoU > 0.25).
 
 The network itself is run by `graspd forward` on the inputs built here (torch is not
-needed); its parity with PyTorch is checked elsewhere (tests/reference_networks.rs).
+needed); its parity with PyTorch is checked elsewhere (tests/integration/reference_networks.rs).
 
 Usage (numpy 2.x, scipy, scikit-image 0.26, tifffile, safetensors):
   python3 tools/eval_reference.py --graspd target/release/graspd --model ggcnn \

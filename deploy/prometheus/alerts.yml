@@ -1,5 +1,5 @@
 # Alerting rules for graspd. Checked by `promtool check rules` and unit-tested
-# by `promtool test rules alerts_test.yml` in cargo test (tests/prometheus.rs).
+# by `promtool test rules alerts_test.yml` in cargo test (tests/integration/prometheus.rs).
 # Thresholds are starting points: set them from the cell's cycle time.
 groups:
   - name: graspd

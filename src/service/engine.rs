@@ -14,7 +14,7 @@
 //! virtual time to its next timer, and a runtime waiting on the engine thread is
 //! idle, so any pending deadline or drain timeout fires while a batch runs. Keep
 //! the runtime busy (`yield_now` until done) where that matters; see
-//! tests/service_engine.rs.
+//! tests/integration/service_engine.rs.
 
 use std::sync::{Arc, Mutex, MutexGuard};
 

@@ -12,7 +12,7 @@ use graspd::proto::v1 as pb;
 use serde_json::Value;
 use tokio::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::*;
 
 /// The kubelet's layout: `..<version>/<files>`, `..data -> ..<version>`, and

@@ -7,7 +7,7 @@ use base64::Engine as _;
 use graspd::proto::v1 as pb;
 use tokio::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 
 fn camera_dir(name: &str) -> std::path::PathBuf {

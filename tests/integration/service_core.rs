@@ -14,7 +14,7 @@ use graspd::service::{
 };
 use tokio::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 
 fn camera_dir(name: &str) -> PathBuf {
     common::camera_dir("core", name)

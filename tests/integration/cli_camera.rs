@@ -8,7 +8,7 @@ use std::process::{Command, Output, Stdio};
 
 use graspd::geometry::CameraProfile;
 
-mod common;
+use crate::common;
 use common::temp_dir;
 
 fn graspd(args: &[&str]) -> Output {

@@ -2,7 +2,7 @@
 //! seeds decide everything, every network trains, and `graspd train` runs end
 //! to end on a tiny Cornell-format directory.
 
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -224,8 +224,7 @@ fn every_network_trains_a_step() {
     }
 }
 
-#[path = "support/tiny_dataset.rs"]
-mod tiny;
+use crate::tiny_dataset as tiny;
 
 #[test]
 fn cli_train_end_to_end() {

@@ -11,7 +11,7 @@ use graspd::image_io::{decode_depth, decode_rgb, DepthEncoding, RgbEncoding};
 use graspd::proto::v1 as pb;
 use serde_json::{json, Value};
 
-mod common;
+use crate::common;
 use common::*;
 
 /// The crop served as JSON tensors: small enough for a JSON body.

@@ -1,8 +1,7 @@
 //! Dataset listing and loading: tiny datasets written here, and the real ones in
 //! shared/data when present.
 
-#[path = "support/tiny_dataset.rs"]
-mod tiny;
+use crate::tiny_dataset as tiny;
 
 use graspd::data::{split, Dataset, DatasetFormat, DatasetSpec, SplitKind};
 

@@ -9,7 +9,7 @@ use base64::Engine as _;
 use graspd::proto::v1 as pb;
 use serde_json::{json, Value};
 
-mod common;
+use crate::common;
 use common::*;
 
 const CAMERA_INFO: &str = "\

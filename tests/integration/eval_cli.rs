@@ -2,8 +2,7 @@
 //! initialised weights (no shared data needed): output schema, stdout purity,
 //! failure overlays and clean errors.
 
-#[path = "support/tiny_dataset.rs"]
-mod tiny;
+use crate::tiny_dataset as tiny;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

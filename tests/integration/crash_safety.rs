@@ -16,7 +16,7 @@ use std::sync::Arc;
 use graspd::geometry::CameraProfile;
 use tokio::time::Duration;
 
-mod common;
+use crate::common;
 use common::{http, temp_dir};
 
 /// One PUT on a fresh connection: the status, or `None` when the server died

@@ -4,7 +4,7 @@
 //! and by a raw rustls client that reads which certificate the server shows,
 //! to see a reload take effect.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

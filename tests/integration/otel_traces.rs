@@ -16,7 +16,7 @@ use graspd::proto::v1 as pb;
 use serde_json::Value;
 use tokio::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::*;
 
 const TRACE_GRPC: &str = "4bf92f3577b34da6a3ce929d0e0e4736";

@@ -9,7 +9,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 
 /// Headers of a 1 MB JSON detect upload, and its first bytes; the rest never comes.

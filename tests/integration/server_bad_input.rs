@@ -9,7 +9,7 @@ use graspd::proto::v1 as pb;
 use serde_json::Value;
 use tonic::Code;
 
-mod common;
+use crate::common;
 use common::*;
 
 #[derive(Clone)]

@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 use serde_json::Value;
 use tokio::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::*;
 
 fn deploy(p: &str) -> PathBuf {

@@ -5,7 +5,7 @@
 use graspd::proto::v1 as pb;
 use serde_json::Value;
 
-mod common;
+use crate::common;
 use common::*;
 
 fn camera_dir(name: &str) -> std::path::PathBuf {

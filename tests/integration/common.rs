@@ -1,7 +1,7 @@
 //! Helpers shared by the integration tests that run the service: temporary
 //! camera directories, a real server on 127.0.0.1:0 (GG-CNN2, Cornell), a
 //! minimal HTTP/1.1 client over real sockets, and metric readers.
-#![allow(dead_code)] // each test binary uses a different subset
+#![allow(dead_code)] // helpers some test areas use and others do not
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use graspd::proto::v1 as pb;
 use tokio::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 
 fn camera_dir(name: &str) -> std::path::PathBuf {

@@ -3,10 +3,9 @@
 //! teachers, `frames:DIR` lists Cornell- and Jacquard-named pairs, and
 //! `--preview-augment` writes what the network will see.
 
-mod common;
+use crate::common;
 
-#[path = "support/tiny_dataset.rs"]
-mod tiny;
+use crate::tiny_dataset as tiny;
 
 use std::path::{Path, PathBuf};
 
