@@ -19,7 +19,9 @@ use crate::model::spec::{Arch, McfgVariant, Modality, ModelSpec};
 use crate::service::EngineConfig;
 
 mod env;
+mod faults;
 mod security;
+pub use faults::FaultsConfig;
 pub use security::SecurityConfig;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -33,6 +35,7 @@ pub struct Config {
     pub logging: LoggingConfig,
     pub security: SecurityConfig,
     pub tracing: TracingConfig,
+    pub faults: FaultsConfig,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -401,6 +404,18 @@ impl Config {
                 100e3,
             ),
             ("batching.max_in_flight", b.max_in_flight as f64, 1.0, 100e3),
+            (
+                "faults.backend_panic_every",
+                self.faults.backend_panic_every as f64,
+                0.0,
+                1e9,
+            ),
+            (
+                "faults.backend_error_every",
+                self.faults.backend_error_every as f64,
+                0.0,
+                1e9,
+            ),
             (
                 "limits.max_image_pixels",
                 l.max_image_pixels as f64,

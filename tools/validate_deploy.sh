@@ -33,7 +33,7 @@ root = pathlib.Path(".")
 # The keys are the fields of the config structs: [section] -> struct named by
 # `pub section: SectionConfig,` in `Config`, key -> its `pub key:` fields
 # (figment fills exactly these from the file and GRASPD_<SECTION>_<KEY>).
-src = (root / "src/config.rs").read_text() + (root / "src/config/security.rs").read_text()
+src = "".join(p.read_text() for p in [root / "src/config.rs", *sorted((root / "src/config").glob("*.rs"))])
 structs = dict(re.findall(r"^pub struct (\w+) \{(.*?)^\}", src, re.M | re.S))
 fields = lambda body: re.findall(r"^\s+pub (\w+):", body, re.M)
 sections = re.findall(r"^\s+pub (\w+): (\w+),", structs.get("Config", ""), re.M)

@@ -53,3 +53,13 @@ groups:
           severity: warning
         annotations:
           summary: "graspd {{ $labels.instance }} drops {{ $value | humanize }} frames/s ({{ $labels.reason }})"
+
+      # The network failed or panicked on frames (each answered INTERNAL). Any
+      # sustained rate is a bug or a broken device, not load: page.
+      - alert: GraspdBackendErrors
+        expr: sum by (instance) (rate(graspd_backend_errors_total[5m])) > 0
+        for: 5m
+        labels:
+          severity: critical
+        annotations:
+          summary: 'graspd {{ $labels.instance }} network fails on {{ printf "%.2f" $value }} frames/s'

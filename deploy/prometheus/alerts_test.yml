@@ -34,6 +34,11 @@ tests:
         values: '0+60x20'
       - series: 'graspd_dropped_total{instance="b",reason="cancelled"}'
         values: '0+1x20'
+      # a's network fails on 30 frames a minute; b's never.
+      - series: 'graspd_backend_errors_total{instance="a"}'
+        values: '0+30x20'
+      - series: 'graspd_backend_errors_total{instance="b"}'
+        values: '0x20'
     alert_rule_test:
       - eval_time: 10m
         alertname: GraspdOverloadRejections
@@ -65,3 +70,9 @@ tests:
           - exp_labels: { severity: warning, instance: a, reason: deadline }
             exp_annotations:
               summary: "graspd a drops 1 frames/s (deadline)"
+      - eval_time: 10m
+        alertname: GraspdBackendErrors
+        exp_alerts:
+          - exp_labels: { severity: critical, instance: a }
+            exp_annotations:
+              summary: "graspd a network fails on 0.50 frames/s"

@@ -30,7 +30,7 @@ use crate::proto::v1::grasp_detector_server::GraspDetectorServer;
 use crate::security::layer::{http_front_door, FrontDoor, GrpcFrontDoorLayer};
 use crate::security::tls::{self, Front, TlsListener};
 use crate::security::{spawn_reloader, Security};
-use crate::service::{CameraRegistry, DetectService, ServiceLimits};
+use crate::service::{CameraRegistry, DetectService, DetectorBackend, ServiceLimits};
 
 pub use convert::{camera_from_proto, camera_to_proto, detect_input, detect_response};
 pub(crate) use http::error_response;
@@ -140,8 +140,15 @@ pub async fn run(
         compute_nice: config.server.inference_nice,
         ..config.batching.engine_config()
     };
+    if config.faults.enabled() {
+        tracing::warn!(
+            backend_panic_every = config.faults.backend_panic_every,
+            backend_error_every = config.faults.backend_error_every,
+            "[faults] is set: batches will fail on purpose"
+        );
+    }
     let svc = DetectService::start(
-        detector,
+        DetectorBackend::new(detector).with_faults(config.faults.clone()),
         engine,
         cameras,
         ServiceLimits::from_config(&config),

@@ -4,16 +4,51 @@
 use candle_core::{DType, Tensor};
 
 use super::{BatchBackend, EngineError};
+use crate::config::FaultsConfig;
 use crate::pipeline::{Detector, RawMaps};
 use crate::preprocess::Preprocessed;
 
 pub struct DetectorBackend {
     detector: Detector,
+    faults: FaultsConfig,
+    /// Batches run since warm-up: what `faults` counts.
+    batches: u64,
 }
 
 impl DetectorBackend {
     pub fn new(detector: Detector) -> DetectorBackend {
-        DetectorBackend { detector }
+        DetectorBackend {
+            detector,
+            faults: FaultsConfig::default(),
+            batches: 0,
+        }
+    }
+
+    /// The same backend, failing on purpose as `faults` says (`[faults]`).
+    pub fn with_faults(self, faults: FaultsConfig) -> DetectorBackend {
+        DetectorBackend { faults, ..self }
+    }
+
+    /// The injected failure due for batch number `n` (1-based), if any.
+    fn injected(&self, n: u64) -> Option<(bool, String)> {
+        let due = |every: u64| every > 0 && n % every == 0;
+        let (p, e) = (
+            self.faults.backend_panic_every,
+            self.faults.backend_error_every,
+        );
+        if due(p) {
+            Some((
+                true,
+                format!("injected fault: batch {n} panicked ([faults] backend_panic_every = {p})"),
+            ))
+        } else if due(e) {
+            Some((
+                false,
+                format!("injected fault: batch {n} failed ([faults] backend_error_every = {e})"),
+            ))
+        } else {
+            None
+        }
     }
 
     pub fn detector(&self) -> &Detector {
@@ -35,6 +70,18 @@ impl BatchBackend for DetectorBackend {
     }
 
     fn run_batch(&mut self, inputs: Vec<Preprocessed>) -> Vec<Result<RawMaps, EngineError>> {
+        self.batches += 1;
+        match self.injected(self.batches) {
+            // A real panic, unwinding out of the backend as a bug would.
+            Some((true, why)) => panic!("{why}"),
+            Some((false, why)) => {
+                return inputs
+                    .iter()
+                    .map(|_| Err(EngineError::Backend(why.clone())))
+                    .collect()
+            }
+            None => {}
+        }
         let refs: Vec<&Preprocessed> = inputs.iter().collect();
         match self.detector.forward_batch(&refs) {
             Ok(maps) => maps.into_iter().map(Ok).collect(),
@@ -120,6 +167,30 @@ mod tests {
         }
         println!("max |alone - batched| = {worst:e}");
         assert!(worst <= 1e-6, "{worst}");
+    }
+
+    #[test]
+    fn injected_faults_hit_every_nth_batch_and_panic_wins() {
+        let faults = FaultsConfig {
+            backend_panic_every: 3,
+            backend_error_every: 2,
+        };
+        let mut b = DetectorBackend::new(small_detector()).with_faults(faults);
+        b.warm_up(1).unwrap();
+        let mut seen = Vec::new();
+        for _ in 0..6 {
+            let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                b.run_batch(vec![frame(1), frame(2)])
+            }));
+            seen.push(match run {
+                Err(_) => "panic",
+                Ok(r) if r.iter().all(|x| x.is_err()) => "error",
+                Ok(r) if r.iter().all(|x| x.is_ok()) => "ok",
+                Ok(_) => "mixed",
+            });
+        }
+        // Batch 6 is due for both: it panics.
+        assert_eq!(seen, ["ok", "error", "panic", "error", "ok", "panic"]);
     }
 
     #[test]

@@ -124,6 +124,12 @@ impl Collector for MirrorCollector {
             None,
             MetricType::Counter,
         )?)?;
+        ConstCounter::new(m.engine.backend_errors).encode(enc.encode_descriptor(
+            "graspd_backend_errors",
+            "Frames whose forward pass failed or panicked (each answered INTERNAL).",
+            None,
+            MetricType::Counter,
+        )?)?;
         let mut family = enc.encode_descriptor(
             "graspd_dropped",
             "Requests dropped before inference, by reason (deadline, cancelled, stale_stream).",
@@ -361,6 +367,7 @@ mod tests {
             frames: 5,
             dropped_deadline: 4,
             dropped_cancelled: 1,
+            backend_errors: 2,
             ..StatsSnapshot::default()
         };
         m.sync_engine(&s, true, &[("deadline", 2)]);
@@ -376,6 +383,7 @@ mod tests {
             "graspd_queue_depth 3",
             "graspd_in_flight 5",
             "graspd_inferences_total 5",
+            "graspd_backend_errors_total 2",
             "graspd_model_ready 1",
         ] {
             assert!(text.lines().any(|l| l == line), "missing {line}\n{text}");

@@ -25,7 +25,7 @@ use super::{DrainReport, EngineConfig, EngineHandle, SubmitOptions};
 use crate::config::Config;
 use crate::geometry::{detection_region, CameraProfile};
 use crate::model::{ModelCard, ModelSpec};
-use crate::pipeline::{attach_poses, Detector};
+use crate::pipeline::attach_poses;
 use crate::postprocess::{detect_grasps, post_process_maps, PostConfig};
 use crate::preprocess::{preprocess, InputGeometry};
 
@@ -104,18 +104,20 @@ fn non_empty(s: Option<String>) -> Option<String> {
 }
 
 impl DetectService {
-    /// Starts the engine on `detector` (warm-up runs in the background; see
-    /// [`Self::wait_ready`]). Must be called inside a tokio runtime.
+    /// Starts the engine on `backend`'s network (warm-up runs in the
+    /// background; see [`Self::wait_ready`]). Must be called inside a tokio
+    /// runtime.
     pub fn start(
-        detector: Detector,
+        backend: DetectorBackend,
         engine: EngineConfig,
         cameras: CameraRegistry,
         limits: ServiceLimits,
     ) -> crate::Result<DetectService> {
+        let detector = backend.detector();
         let (spec, card) = (detector.spec().clone(), detector.card().clone());
         let max_admitted = engine.max_in_flight;
         let post = detector.default_post_config();
-        let engine = EngineHandle::start(DetectorBackend::new(detector), engine)?;
+        let engine = EngineHandle::start(backend, engine)?;
         Ok(DetectService {
             inner: Arc::new(Inner {
                 engine,

@@ -34,6 +34,7 @@ mod server_camera_import;
 mod server_camera_watch;
 mod server_cameras;
 mod server_detect;
+mod server_faults;
 mod server_front_door;
 mod server_oip;
 mod server_overload;

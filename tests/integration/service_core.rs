@@ -9,8 +9,8 @@ use graspd::image_io::read_depth_file;
 use graspd::model::{Arch, ModelCard, ModelSpec};
 use graspd::pipeline::Detector;
 use graspd::service::{
-    CameraRegistry, DetectInput, DetectOutcome, DetectService, EngineConfig, ImageEncoding,
-    ImageInput, Roi, ServiceError, ServiceLimits,
+    CameraRegistry, DetectInput, DetectOutcome, DetectService, DetectorBackend, EngineConfig,
+    ImageEncoding, ImageInput, Roi, ServiceError, ServiceLimits,
 };
 use tokio::time::{Duration, Instant};
 
@@ -40,7 +40,7 @@ async fn start(shared: &Path, name: &str, max_batch_size: usize) -> DetectServic
         default_deadline: Duration::from_secs(60),
         ..ServiceLimits::default()
     };
-    let svc = DetectService::start(det, engine, cameras, limits).unwrap();
+    let svc = DetectService::start(DetectorBackend::new(det), engine, cameras, limits).unwrap();
     svc.wait_ready().await.unwrap();
     svc
 }
