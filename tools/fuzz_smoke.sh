@@ -11,12 +11,16 @@ cd "$(dirname "$0")/.."
 SECS=${1:-20}; shift || true
 # cargo-fuzz needs nightly -Z flags; the machine's one toolchain is stable.
 export RUSTC_BOOTSTRAP=1
+t0=$SECONDS
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --version 0.13.2
+echo "fuzz: cargo-fuzz ready after $((SECONDS - t0)) s"
 # No sanitizer: the targets are safe Rust, so what is looked for is panics,
 # timeouts and huge allocations, which libFuzzer catches on its own; coverage
 # guidance (sancov) is on either way.
 FLAGS=(--sanitizer none -O)
+t0=$SECONDS
 cargo fuzz build "${FLAGS[@]}"
+echo "fuzz: targets built in $((SECONDS - t0)) s"
 TARGETS=("$@")
 [ ${#TARGETS[@]} -gt 0 ] || mapfile -t TARGETS < <(cargo fuzz list)
 WORK=$(mktemp -d)
