@@ -8,10 +8,9 @@
 
 use std::path::PathBuf;
 
-use candle_core::Device;
 use clap::Args;
 
-use super::ModelArgs;
+use super::{DeviceArgs, ModelArgs};
 use crate::data::SplitKind;
 use crate::error::{Error, Result};
 use crate::train::{self, Schedule, TrainConfig};
@@ -20,6 +19,9 @@ use crate::train::{self, Schedule, TrainConfig};
 pub struct TrainArgs {
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Where the student trains (teachers run on the CPU's fast kernels).
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// A dataset as KIND:DIR, KIND one of cornell, jacquard, frames (repeat for
     /// several; synthetic scenes in Cornell format are cornell:DIR; frames:DIR
     /// is RGB-D frames without labels, which only teachers teach on).
@@ -73,13 +75,14 @@ pub struct TrainArgs {
     /// Same as --augment none.
     #[arg(long)]
     pub no_augment: bool,
-    /// A distillation teacher as ARCH:WEIGHTS[:WEIGHT] (repeatable): its maps
-    /// on each augmented training view are soft targets, with WEIGHT (default 1)
-    /// against the ground-truth term.
-    #[arg(long = "teacher", value_name = "ARCH:WEIGHTS[:WEIGHT]")]
+    /// A distillation teacher as ARCH:WEIGHTS[:WEIGHT][@I,J] (repeatable): its
+    /// maps on each augmented training view are soft targets, with WEIGHT
+    /// (default 1) against the ground-truth term, on the datasets I,J (0-based
+    /// in --dataset order; default: all that --distill-on allows).
+    #[arg(long = "teacher", value_name = "ARCH:WEIGHTS[:WEIGHT][@I,J]")]
     pub teachers: Vec<String>,
     /// Teach only on these datasets: 0-based indices in --dataset order,
-    /// comma-separated (default: every dataset).
+    /// comma-separated (default: every dataset); applies to every teacher.
     #[arg(long, value_name = "I,J,...", value_delimiter = ',')]
     pub distill_on: Option<Vec<usize>>,
     /// Write a few augmented training samples (input and target maps as PNG)
@@ -159,7 +162,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     cfg.init_weights = a.model.weights.clone();
     cfg.progress = !a.quiet;
     cfg.ema = a.ema;
-    let s = train::train(&cfg, &sources, &Device::Cpu)?;
+    let s = train::train(&cfg, &sources, &a.device.open()?)?;
     let best = s
         .best
         .map(|(e, v)| format!(", best epoch {e} ({v:.4})"))

@@ -19,11 +19,21 @@ pub struct Batch {
     /// Whether frame `i` has labels; the ground-truth term skips those that do
     /// not (their `maps` are empty targets).
     pub labelled: Vec<bool>,
-    /// Each teacher's four soft-target maps (`[n, S, S]` each) and its weight.
-    pub teachers: Vec<([Vec<f32>; 4], f32)>,
-    /// Whether the teachers' term covers frame `i` (`--distill-on`); empty
-    /// means every frame.
-    pub distilled: Vec<bool>,
+    /// Each teacher's soft targets and the frames they cover.
+    pub teachers: Vec<SoftTargets>,
+}
+
+/// One teacher's part of a batch.
+#[derive(Clone, Debug, Default)]
+pub struct SoftTargets {
+    /// The four maps (pos, cos, sin, width), `[n, S, S]` each; zeros on the
+    /// frames not covered.
+    pub maps: [Vec<f32>; 4],
+    /// Weight of this teacher's term against the ground-truth term.
+    pub weight: f32,
+    /// Whether this teacher's term covers frame `i` (`--distill-on` and the
+    /// teacher's own `@I,J`); empty means every frame.
+    pub covers: Vec<bool>,
 }
 
 impl Batch {
@@ -37,7 +47,6 @@ impl Batch {
             rects: vec![Vec::new(); n],
             labelled: vec![true; n],
             teachers: Vec::new(),
-            distilled: Vec::new(),
         }
     }
 }
@@ -70,7 +79,7 @@ fn smooth_l1_weighted(pred: &Tensor, target: &Tensor, w: &Tensor) -> CResult<Ten
 ///
 /// The loss is the four maps' smooth-L1 against the ground truth, a mean over
 /// the labelled frames, plus each teacher's weight times the four maps'
-/// smooth-L1 against its soft targets, a mean over the distilled frames. When every
+/// smooth-L1 against its soft targets, a mean over the frames it covers. When every
 /// frame is labelled and there is no teacher this is exactly the paper's loss.
 ///
 /// With `micro < b.n` the batch runs in slices of `micro` frames whose gradients
@@ -89,8 +98,6 @@ pub fn train_step(
     let plane = size * size;
     let micro = micro.clamp(1, b.n);
     let labelled_total = b.labelled.iter().filter(|&&l| l).count();
-    let distilled = |i: usize| b.distilled.get(i).copied().unwrap_or(true);
-    let distilled_total = (0..b.n).filter(|&i| distilled(i)).count();
     let mut acc: Option<candle_core::backprop::GradStore> = None;
     let mut vals = StepLoss::default();
     let scalar = |t: &Tensor| -> Result<f64> { Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?) };
@@ -135,29 +142,28 @@ pub fn train_step(
             add(t)?;
             *v += scalar(t)?;
         }
-        let k = (lo..lo + n).filter(|&i| distilled(i)).count();
-        let mask = if k == n && distilled_total == b.n {
-            None
-        } else {
-            let w: Vec<f32> = (lo..lo + n)
-                .map(|i| {
-                    if distilled(i) {
-                        1.0 / distilled_total as f32
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            Some(Tensor::from_vec(w, n, device)?)
-        };
-        for (maps, weight) in b.teachers.iter().filter(|_| k > 0) {
-            for (p, t) in preds.iter().zip(maps) {
-                let t = match &mask {
-                    None => (smooth_l1(p, &slice(t)?)? * (*weight as f64 * share))?,
-                    Some(w) => (smooth_l1_weighted(p, &slice(t)?, w)? * *weight as f64)?,
+        for t in &b.teachers {
+            let covers = |i: usize| t.covers.get(i).copied().unwrap_or(true);
+            let total = (0..b.n).filter(|&i| covers(i)).count();
+            let k = (lo..lo + n).filter(|&i| covers(i)).count();
+            if k == 0 {
+                continue;
+            }
+            let mask = if k == n && total == b.n {
+                None
+            } else {
+                let w: Vec<f32> = (lo..lo + n)
+                    .map(|i| if covers(i) { 1.0 / total as f32 } else { 0.0 })
+                    .collect();
+                Some(Tensor::from_vec(w, n, device)?)
+            };
+            for (p, m) in preds.iter().zip(&t.maps) {
+                let term = match &mask {
+                    None => (smooth_l1(p, &slice(m)?)? * (t.weight as f64 * share))?,
+                    Some(w) => (smooth_l1_weighted(p, &slice(m)?, w)? * t.weight as f64)?,
                 };
-                add(&t)?;
-                vals.teacher += scalar(&t)?;
+                add(&term)?;
+                vals.teacher += scalar(&term)?;
             }
         }
         let Some(loss) = loss else { continue };

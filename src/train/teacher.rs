@@ -1,4 +1,4 @@
-//! Distillation teachers (`graspd train --teacher ARCH:WEIGHTS[:WEIGHT]`): a
+//! Distillation teachers (`graspd train --teacher ARCH:WEIGHTS[:WEIGHT][@I,J]`): a
 //! published network's pos/cos/sin/width maps on exactly the augmented view the
 //! student sees are soft targets, everywhere in the frame and on frames that
 //! have no labels. Each teacher sees the view through its own modality and
@@ -20,13 +20,18 @@ use crate::model::weights::load_network;
 use crate::model::{Arch, GraspNet, ModelCard, ModelSpec};
 use crate::preprocess::{preprocess, InputGeometry};
 
-/// `ARCH:WEIGHTS[:WEIGHT]` as given on the command line.
+/// `ARCH:WEIGHTS[:WEIGHT][@I,J,...]` as given on the command line.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TeacherArg {
     pub arch: Arch,
     pub weights: PathBuf,
     /// Weight of this teacher's loss term against the ground-truth term (1).
     pub weight: f32,
+    /// The datasets (0-based, in `--dataset` order) this teacher teaches on;
+    /// `None`: every dataset `--distill-on` allows. A network trained on one
+    /// camera is a poor teacher on another's frames (GR-ConvNet3's Cornell
+    /// weights score 5/48 on Jacquard), so each teacher gets its own.
+    pub on: Option<Vec<usize>>,
 }
 
 impl std::str::FromStr for TeacherArg {
@@ -34,11 +39,26 @@ impl std::str::FromStr for TeacherArg {
     fn from_str(s: &str) -> Result<TeacherArg> {
         let bad = || {
             Error::invalid(format!(
-                "--teacher '{s}': expected ARCH:WEIGHTS[:WEIGHT], e.g. \
-                 grconvnet3:../shared/weights/grconvnet3-cornell-rgbd-ch16.safetensors:1.0"
+                "--teacher '{s}': expected ARCH:WEIGHTS[:WEIGHT][@I,J,...], e.g. \
+                 grconvnet3:../shared/weights/grconvnet3-cornell-rgbd-ch16.safetensors:1.0@0,1"
             ))
         };
-        let (arch, rest) = s.split_once(':').ok_or_else(bad)?;
+        // A trailing `@I,J` lists the datasets; an `@` followed by anything
+        // else belongs to the path.
+        let (s_main, on) = match s.rsplit_once('@') {
+            Some((m, list))
+                if !list.is_empty()
+                    && list.split(',').all(|i| i.trim().parse::<usize>().is_ok()) =>
+            {
+                let on: Vec<usize> = list
+                    .split(',')
+                    .map(|i| i.trim().parse().unwrap_or(0))
+                    .collect();
+                (m, Some(on))
+            }
+            _ => (s, None),
+        };
+        let (arch, rest) = s_main.split_once(':').ok_or_else(bad)?;
         let arch: Arch = arch.parse()?;
         // A trailing `:number` is the weight; anything else belongs to the path.
         let (path, weight) = match rest.rsplit_once(':') {
@@ -57,6 +77,7 @@ impl std::str::FromStr for TeacherArg {
             arch,
             weights: PathBuf::from(path),
             weight,
+            on,
         })
     }
 }
@@ -65,9 +86,13 @@ impl std::str::FromStr for TeacherArg {
 pub struct Teacher {
     pub spec: ModelSpec,
     pub weight: f32,
+    /// The datasets it teaches on (`None`: all that `--distill-on` allows).
+    pub on: Option<Vec<usize>>,
     /// For the model card: weights file, sha256, licence.
     pub describe: String,
     net: Box<dyn GraspNet>,
+    /// Where it runs: the student's device (`graspd train --device`).
+    device: Device,
 }
 
 impl Teacher {
@@ -77,7 +102,7 @@ impl Teacher {
         let net = load_network(&spec, &arg.weights, device)?;
         Ok(Teacher {
             describe: format!(
-                "{} {} (sha256 {}, licence: {}), weight {}",
+                "{} {} (sha256 {}, licence: {}), weight {}{}",
                 spec.id(),
                 arg.weights.display(),
                 sha256_file(&arg.weights)?,
@@ -86,11 +111,17 @@ impl Teacher {
                 } else {
                     &card.licence
                 },
-                arg.weight
+                arg.weight,
+                arg.on
+                    .as_ref()
+                    .map(|on| format!(", on datasets {on:?}"))
+                    .unwrap_or_default()
             ),
             spec,
             weight: arg.weight,
+            on: arg.on.clone(),
             net,
+            device: device.clone(),
         })
     }
 
@@ -98,7 +129,7 @@ impl Teacher {
     /// student's `size`.
     pub fn soft_targets(&self, views: &[&Frame], size: usize) -> Result<[Vec<f32>; 4]> {
         let ts = self.spec.input_size;
-        let device = Device::Cpu;
+        let device = &self.device;
         let mut input = Vec::with_capacity(views.len() * self.spec.in_channels() * ts * ts);
         for v in views {
             let pre = preprocess(v, self.spec.modality, ts, &InputGeometry::Resize)?;
@@ -107,7 +138,7 @@ impl Teacher {
         let x = Tensor::from_vec(
             input,
             (views.len(), self.spec.in_channels(), ts, ts),
-            &device,
+            device,
         )?;
         let out = self.net.forward_t(&x, false)?;
         let maps = [&out.pos, &out.cos, &out.sin, &out.width].map(|m| -> Result<Vec<f32>> {
@@ -144,12 +175,26 @@ mod tests {
         // A colon inside the path that is not followed by a number stays in it.
         let t: TeacherArg = "ggcnn:a:b.safetensors".parse().unwrap();
         assert_eq!(t.weights, PathBuf::from("a:b.safetensors"));
+        assert_eq!(t.on, None);
+        // `@I,J` after the weight (or the path) names the datasets.
+        let t: TeacherArg = "ggcnn2:w/g2.safetensors:0.5@2,3".parse().unwrap();
+        assert_eq!((t.weight, t.on.clone()), (0.5, Some(vec![2, 3])));
+        assert_eq!(t.weights, PathBuf::from("w/g2.safetensors"));
+        let t: TeacherArg = "ggcnn2:w/g2.safetensors@1".parse().unwrap();
+        assert_eq!((t.weight, t.on.clone()), (1.0, Some(vec![1])));
+        // An `@` not followed by indices stays in the path.
+        let t: TeacherArg = "ggcnn:w@x/b.safetensors".parse().unwrap();
+        assert_eq!(
+            (t.weights, t.on),
+            (PathBuf::from("w@x/b.safetensors"), None)
+        );
         for bad in [
             "grconvnet3",
             "nonet:w.safetensors",
             "ggcnn:",
             "ggcnn:w:0",
             "ggcnn:w:-1",
+            "ggcnn:@1",
         ] {
             assert!(bad.parse::<TeacherArg>().is_err(), "{bad}");
         }

@@ -14,7 +14,7 @@ use super::augment::{prepare, Aug, Draw, Recipe};
 use super::checkpoint::{self, Provenance, RunState};
 use super::ema::WeightAverage;
 use super::report::{self, EpochRecord, Progress};
-use super::step::{train_step, Batch};
+use super::step::{train_step, Batch, SoftTargets};
 use super::teacher::Teacher;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
@@ -89,6 +89,15 @@ pub fn train(
             sources.len()
         )));
     }
+    for t in &cfg.teachers {
+        if let Some(bad) = t.on.iter().flatten().find(|&&i| i >= sources.len()) {
+            return Err(Error::invalid(format!(
+                "--teacher {}@...{bad}: there are only {} datasets (0-based, in --dataset order)",
+                t.weights.display(),
+                sources.len()
+            )));
+        }
+    }
     if cfg.teachers.is_empty() && sources.iter().all(|s| !s.labelled()) {
         return Err(Error::invalid(
             "no dataset has labels and no --teacher is given: nothing to learn from",
@@ -97,7 +106,7 @@ pub fn train(
     let teachers = cfg
         .teachers
         .iter()
-        .map(|t| Teacher::load(t, &Device::Cpu))
+        .map(|t| Teacher::load(t, device))
         .collect::<Result<Vec<_>>>()?;
 
     let mut varmap = VarMap::new();
@@ -425,7 +434,6 @@ fn assemble(
         rects: Vec::with_capacity(items.len()),
         labelled: Vec::with_capacity(items.len()),
         teachers: Vec::with_capacity(teachers.len()),
-        distilled: Vec::with_capacity(items.len()),
     };
     let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {
@@ -446,16 +454,40 @@ fn assemble(
         }
         b.rects.push(p.rects);
         b.labelled.push(src.labelled());
-        b.distilled
-            .push(distill_on.is_none_or(|on| on.contains(&it.source)));
         if !teachers.is_empty() {
             views.push(p.view);
         }
     }
-    let views: Vec<&crate::image_io::Frame> = views.iter().collect();
     for t in teachers {
-        b.teachers
-            .push((t.soft_targets(&views, spec.input_size)?, t.weight));
+        // --distill-on and the teacher's own datasets both have to allow a frame.
+        let allows = |on: Option<&[usize]>, s: usize| on.is_none_or(|on| on.contains(&s));
+        let covers: Vec<bool> = items
+            .iter()
+            .map(|it| allows(distill_on, it.source) && allows(t.on.as_deref(), it.source))
+            .collect();
+        // The teacher runs on the frames it covers only; the rest stay zero.
+        let taught: Vec<&crate::image_io::Frame> = views
+            .iter()
+            .zip(&covers)
+            .filter_map(|(v, &c)| c.then_some(v))
+            .collect();
+        let mut maps: [Vec<f32>; 4] = std::array::from_fn(|_| vec![0f32; items.len() * plane]);
+        if !taught.is_empty() {
+            let soft = t.soft_targets(&taught, spec.input_size)?;
+            let mut j = 0;
+            for (i, _) in covers.iter().enumerate().filter(|(_, &c)| c) {
+                for (dst, src) in maps.iter_mut().zip(&soft) {
+                    dst[i * plane..(i + 1) * plane]
+                        .copy_from_slice(&src[j * plane..(j + 1) * plane]);
+                }
+                j += 1;
+            }
+        }
+        b.teachers.push(SoftTargets {
+            maps,
+            weight: t.weight,
+            covers,
+        });
     }
     Ok(b)
 }

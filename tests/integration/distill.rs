@@ -16,7 +16,7 @@ use graspd::map::Map2;
 use graspd::model::card::card_path;
 use graspd::model::weights::{build_random, save_varmap};
 use graspd::model::{Arch, ModelCard, ModelSpec};
-use graspd::train::step::{train_step, Batch};
+use graspd::train::step::{train_step, Batch, SoftTargets};
 use graspd::train::teacher::TeacherArg;
 use graspd::train::{train, MemorySource, Pipeline, RawSample, Recipe, SampleSource, TrainConfig};
 
@@ -128,6 +128,7 @@ fn unlabelled_frames_learn_the_teachers_maps() {
         arch: Arch::Ggcnn2,
         weights: w.clone(),
         weight: 1.0,
+        on: None,
     }];
     let s = train(&cfg, &sources, &Device::Cpu).unwrap();
     let (first, last) = (&s.history[0], s.history.last().unwrap());
@@ -172,10 +173,7 @@ fn the_ground_truth_term_ignores_unlabelled_frames() {
             m
         })
     };
-    let step_with = |labelled: Vec<bool>,
-                     maps: [Vec<f32>; 4],
-                     teachers: Vec<([Vec<f32>; 4], f32)>,
-                     distilled: Vec<bool>| {
+    let step_with = |labelled: Vec<bool>, maps: [Vec<f32>; 4], teachers: Vec<SoftTargets>| {
         graspd::model::layers::set_dropout_seed(Some(1));
         let (varmap, net) = build_random(&s, &Device::Cpu).unwrap();
         graspd::train::init::init_varmap(&varmap, &mut graspd::rng::Rng::new(3)).unwrap();
@@ -187,11 +185,10 @@ fn the_ground_truth_term_ignores_unlabelled_frames() {
             rects: vec![Vec::new(); 2],
             labelled,
             teachers,
-            distilled,
         };
         train_step(&*net, &mut adam, &b, &s, 2, &Device::Cpu).unwrap()
     };
-    let step = |labelled, maps| step_with(labelled, maps, Vec::new(), Vec::new());
+    let step = |labelled, maps| step_with(labelled, maps, Vec::new());
     // Frame 1 unlabelled: its targets do not matter.
     let a = step(vec![true, false], targets(0.9));
     let b = step(vec![true, false], targets(-3.0));
@@ -209,18 +206,55 @@ fn the_ground_truth_term_ignores_unlabelled_frames() {
     assert_eq!(d.terms, [0.0; 4]);
 
     // --distill-on: the teacher term skips frames it does not cover...
-    let t = |second: f32| vec![(targets(second), 0.5f32)];
-    let e = step_with(vec![true, true], targets(0.0), t(0.9), vec![true, false]);
-    let f = step_with(vec![true, true], targets(0.0), t(-3.0), vec![true, false]);
+    let t = |second: f32, covers: Vec<bool>| SoftTargets {
+        maps: targets(second),
+        weight: 0.5,
+        covers,
+    };
+    let e = step_with(
+        vec![true, true],
+        targets(0.0),
+        vec![t(0.9, vec![true, false])],
+    );
+    let f = step_with(
+        vec![true, true],
+        targets(0.0),
+        vec![t(-3.0, vec![true, false])],
+    );
     assert_eq!(e.teacher, f.teacher);
     assert!(e.teacher > 0.0);
     // ...and covers them when asked (empty = every frame).
-    let g = step_with(vec![true, true], targets(0.0), t(-3.0), Vec::new());
+    let g = step_with(vec![true, true], targets(0.0), vec![t(-3.0, Vec::new())]);
     assert!(
         g.teacher > f.teacher + 0.1,
         "{} vs {}",
         g.teacher,
         f.teacher
+    );
+    // Two teachers with their own frames (`@I,J`): each term sees only its
+    // own, so a change on the frame one teacher does not cover leaves it alone.
+    let two = |second_of_a: f32| {
+        vec![
+            t(second_of_a, vec![true, false]),
+            t(-3.0, vec![false, true]),
+        ]
+    };
+    let h = step_with(vec![true, true], targets(0.0), two(0.9));
+    let i = step_with(vec![true, true], targets(0.0), two(5.0));
+    assert_eq!(h.teacher, i.teacher);
+    // The second teacher's term on frame 1 alone is the one-teacher term
+    // there, so the sum exceeds the first teacher's term by it.
+    let j = step_with(
+        vec![true, true],
+        targets(0.0),
+        vec![t(-3.0, vec![false, true])],
+    );
+    assert!(
+        (h.teacher - (e.teacher + j.teacher)).abs() < 1e-6 * h.teacher.max(1.0),
+        "{} vs {} + {}",
+        h.teacher,
+        e.teacher,
+        j.teacher
     );
 }
 
