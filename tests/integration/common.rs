@@ -410,3 +410,30 @@ pub fn python_venv(name: &str, packages: &[&str], check: &str) -> PathBuf {
     }
     python
 }
+
+/// Starts `cmd` (the real `graspd` binary with `serve` and its model flags)
+/// on port 0 for both listeners and returns the child with the HTTP and gRPC
+/// addresses from the line it prints. stderr keeps being drained on a thread
+/// so the child never blocks on a full pipe.
+pub fn serve_child(
+    mut cmd: std::process::Command,
+) -> (std::process::Child, SocketAddr, SocketAddr) {
+    use std::io::BufRead;
+    let mut child = cmd
+        .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let line = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find(|l| l.starts_with("graspd serve: http on"))
+        .expect("serve prints its addresses");
+    std::thread::spawn(move || lines.for_each(drop));
+    let addr = |after: &str| -> SocketAddr {
+        let rest = line.split(after).nth(1).unwrap();
+        rest.split(',').next().unwrap().trim().parse().unwrap()
+    };
+    (child, addr("http on "), addr("grpc on "))
+}

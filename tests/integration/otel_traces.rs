@@ -34,36 +34,13 @@ fn serve(
     cameras: &Path,
     endpoint: &str,
 ) -> (std::process::Child, SocketAddr, SocketAddr) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_graspd"))
-        .args(["serve", "--model", "ggcnn2", "--weights"])
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_graspd"));
+    cmd.args(["serve", "--model", "ggcnn2", "--weights"])
         .arg(shared.join("weights/ggcnn2-cornell-d.safetensors"))
-        .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0"])
         .env("GRASPD_TRACING_OTLP_ENDPOINT", endpoint)
         .env("GRASPD_CAMERAS_DIR", cameras)
-        .env("GRASPD_LOGGING_LEVEL", "warn")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let line = lines
-        .by_ref()
-        .map(Result::unwrap)
-        .find(|l| l.starts_with("graspd serve: http on"))
-        .expect("serve prints its addresses");
-    // Keep draining stderr so the server never blocks on a full pipe.
-    std::thread::spawn(move || lines.for_each(drop));
-    let addr = |after: &str| -> SocketAddr {
-        line.split(after)
-            .nth(1)
-            .unwrap()
-            .split(',')
-            .next()
-            .unwrap()
-            .trim()
-            .parse()
-            .unwrap()
-    };
-    (child, addr("http on "), addr("grpc on "))
+        .env("GRASPD_LOGGING_LEVEL", "warn");
+    serve_child(cmd)
 }
 
 fn spans(file: &Path) -> Vec<Value> {
