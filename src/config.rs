@@ -14,6 +14,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::device::DeviceSpec;
 use crate::error::{Error, Result};
 use crate::model::spec::{Arch, McfgVariant, Modality, ModelSpec};
 use crate::service::EngineConfig;
@@ -85,6 +86,9 @@ pub struct ModelConfig {
     pub channel_size: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub width_scale: Option<f32>,
+    /// Where the network runs: cpu, cuda or cuda:N (a CUDA build only, see
+    /// docs/gpu.md). `--device` takes precedence.
+    pub device: DeviceSpec,
 }
 
 impl Default for ModelConfig {
@@ -97,6 +101,7 @@ impl Default for ModelConfig {
             input_size: None,
             channel_size: None,
             width_scale: None,
+            device: DeviceSpec::Cpu,
         }
     }
 }
@@ -281,6 +286,7 @@ pub struct Overrides {
     pub channel_size: Option<usize>,
     pub width_scale: Option<f32>,
     pub weights: Option<PathBuf>,
+    pub device: Option<DeviceSpec>,
     pub cameras_dir: Option<PathBuf>,
     pub log_level: Option<String>,
     pub log_format: Option<LogFormat>,
@@ -343,6 +349,7 @@ impl Config {
         set(&mut self.server.http_addr, &o.http_addr);
         set(&mut self.server.grpc_addr, &o.grpc_addr);
         set(&mut self.model.arch, &o.arch);
+        set(&mut self.model.device, &o.device);
         set(&mut self.cameras.dir, &o.cameras_dir);
         set(&mut self.logging.level, &o.log_level);
         set(&mut self.logging.format, &o.log_format);

@@ -10,6 +10,7 @@ pub mod calibration;
 pub mod cli;
 pub mod config;
 pub mod data;
+pub mod device;
 pub mod error;
 pub mod eval;
 pub mod geometry;

@@ -50,6 +50,26 @@ impl Map2 {
         }
     }
 
+    /// The top-left `height` x `width` part (the frame inside a padded
+    /// full-frame output); the map itself when it already has that size.
+    pub fn top_left(self, height: usize, width: usize) -> Map2 {
+        assert!(
+            height <= self.height && width <= self.width,
+            "top_left outside the map"
+        );
+        if (height, width) == (self.height, self.width) {
+            return self;
+        }
+        let data = self
+            .data
+            .chunks_exact(self.width)
+            .take(height)
+            .flat_map(|row| &row[..width])
+            .copied()
+            .collect();
+        Map2::new(height, width, data)
+    }
+
     /// Largest absolute element-wise difference; panics on shape mismatch.
     pub fn max_abs_diff(&self, other: &Map2) -> f32 {
         assert_eq!((self.height, self.width), (other.height, other.width));

@@ -46,12 +46,14 @@ pub struct CropOutput {
 }
 
 impl CropOutput {
-    pub fn new(t: &PixelTransform, network_size: usize) -> CropOutput {
+    /// `view` is the network-pixel size of the part of the input that shows
+    /// the frame, (width, height).
+    pub fn new(t: &PixelTransform, (view_w, view_h): (usize, usize)) -> CropOutput {
         CropOutput {
             x: t.offset_x,
             y: t.offset_y,
-            width: t.scale_x * network_size as f64,
-            height: t.scale_y * network_size as f64,
+            width: t.scale_x * view_w as f64,
+            height: t.scale_y * view_h as f64,
             scale_x: t.scale_x,
             scale_y: t.scale_y,
         }
@@ -131,7 +133,10 @@ impl DetectOutput {
             image: ImageOutput {
                 width,
                 height,
-                crop: CropOutput::new(&res.pre.transform, res.pre.size),
+                crop: CropOutput::new(
+                    &res.pre.transform,
+                    (res.pre.valid_width, res.pre.valid_height),
+                ),
                 depth_holes: res.pre.hole_mask.iter().filter(|&&h| h).count(),
             },
             grasps: res.detections.iter().map(GraspOutput::new).collect(),

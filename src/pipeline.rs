@@ -127,14 +127,28 @@ impl Detector {
         preprocess(frame, self.spec.modality, self.spec.input_size, geometry)
     }
 
-    /// Run the network on a batch of preprocessed frames (same size by
-    /// construction: every frame is brought to the network size).
+    /// Run the network on a batch of preprocessed frames of one tensor shape
+    /// (the batcher groups by shape); each frame's maps are cut back to the
+    /// part that shows the frame (the full frame's padding goes).
     pub fn forward_batch(&self, items: &[&Preprocessed]) -> Result<Vec<RawMaps>> {
         if items.is_empty() {
             return Ok(Vec::new());
         }
         let x = to_batch_tensor(items, &self.device)?;
-        self.forward_tensor(&x)
+        let maps = self.forward_tensor(&x)?;
+        Ok(maps
+            .into_iter()
+            .zip(items)
+            .map(|(m, p)| {
+                let cut = |m: Map2| m.top_left(p.valid_height, p.valid_width);
+                RawMaps {
+                    pos: cut(m.pos),
+                    cos: cut(m.cos),
+                    sin: cut(m.sin),
+                    width: cut(m.width),
+                }
+            })
+            .collect())
     }
 
     /// Run the network on an `[N, C, H, W]` tensor.

@@ -17,6 +17,9 @@ resizing align_corners=False, pooling adaptive max.
     # timing: PyTorch eager NCHW, channels_last, ONNX Runtime (CPU EP)
     python3 tools/bench_torch.py --model mcfg-net --weights w.safetensors \
         --batch 1,8 --threads 2 --runs 5 --warmup 1 --format json
+    # the torch peers on a GPU (tools/gpu_check.sh): eager, synchronised per forward
+    python3 tools/bench_torch.py --model mcfg-net --weights w.safetensors \
+        --device cuda --peers torch_nchw,torch_channels_last --batch 1,8,32 --format json
     # per-layer times of channels_last (leaf modules; compare `graspd bench forward --layers`)
     python3 tools/bench_torch.py --model mcfg-net --weights w.safetensors --batch 1 --layers
 
@@ -402,6 +405,8 @@ def main():
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--peers", default="torch_nchw,torch_channels_last,ort")
+    ap.add_argument("--device", default="cpu",
+                    help="torch device of the torch_* timing peers (e.g. cuda); ort is CPU only")
     ap.add_argument("--format", default="text", choices=["text", "json"])
     ap.add_argument("--onnx-dir", help="keep exported ONNX files here and reuse them")
     ap.add_argument("--layers", action="store_true",
@@ -479,19 +484,26 @@ def main():
         return
 
     peers = [p for p in args.peers.split(",") if p]
+    dev = torch.device(args.device)
+    if dev.type != "cpu" and "ort" in peers:
+        sys.exit("--device: the ort peer runs on CPU only; pick --peers torch_nchw,torch_channels_last")
+    net.to(dev)
+    # GPU kernels run asynchronously: each timed forward waits for its work.
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     results = []
     for b in [int(s) for s in args.batch.split(",")]:
         x = torch.from_numpy(
             np.random.default_rng(b).uniform(-1, 1, (b, c, args.size, args.size)).astype(np.float32))
+        x = x.to(dev)
         for peer in peers:
             if peer == "torch_nchw":
                 with torch.inference_mode():
-                    t = time_fn(lambda: net(x), args.warmup, args.runs)
+                    t = time_fn(lambda: (net(x), sync()), args.warmup, args.runs)
             elif peer == "torch_channels_last":
                 cl = net.to(memory_format=torch.channels_last)
                 xc = x.to(memory_format=torch.channels_last)
                 with torch.inference_mode():
-                    t = time_fn(lambda: cl(xc), args.warmup, args.runs)
+                    t = time_fn(lambda: (cl(xc), sync()), args.warmup, args.runs)
                 net.to(memory_format=torch.contiguous_format)
             elif peer == "ort":
                 with tempfile.TemporaryDirectory() as tmp:
@@ -508,6 +520,7 @@ def main():
                 sys.exit(f"unknown peer {peer}")
             med, lo, hi = stats(t, b)
             results.append({"peer": peer, "model": name, "batch": b, "threads": args.threads,
+                            "device": str(dev),
                             "ms_per_frame_median": med, "ms_per_frame_min": lo,
                             "ms_per_frame_max": hi})
     if args.format == "json":

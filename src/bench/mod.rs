@@ -106,41 +106,59 @@ pub fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
 
 /// An `[n, C, S, S]` input for `spec`.
 pub fn random_input(spec: &ModelSpec, n: usize, device: &Device) -> Result<Tensor> {
-    let (c, s) = (spec.in_channels(), spec.input_size);
+    random_input_hw(spec, n, (spec.input_size, spec.input_size), device)
+}
+
+/// An `[n, C, H, W]` input for `spec`.
+pub fn random_input_hw(
+    spec: &ModelSpec,
+    n: usize,
+    (h, w): (usize, usize),
+    device: &Device,
+) -> Result<Tensor> {
+    let c = spec.in_channels();
     Ok(Tensor::from_vec(
-        pseudo_random(n * c * s * s, 7 + n as u64),
-        (n, c, s, s),
+        pseudo_random(n * c * h * w, 7 + n as u64),
+        (n, c, h, w),
         device,
     )?)
 }
 
-/// FLOPs of one frame, from the layer recorder.
-pub fn flops_per_frame(net: &dyn GraspNet, spec: &ModelSpec, device: &Device) -> Result<u64> {
-    let x = random_input(spec, 1, device)?;
+/// FLOPs of one `h` x `w` frame, from the layer recorder.
+pub fn flops_per_frame(
+    net: &dyn GraspNet,
+    spec: &ModelSpec,
+    hw: (usize, usize),
+    device: &Device,
+) -> Result<u64> {
+    let x = random_input_hw(spec, 1, hw, device)?;
     let (out, recs) = with_recorder(|| net.forward_t(&x, false));
     out?;
     Ok(recs.iter().map(|r| r.flops).sum())
 }
 
-/// Time eval forwards of `net` at each batch size.
+/// Time eval forwards of `net` at each batch size on `h` x `w` inputs.
 pub fn bench_forward(
     net: &dyn GraspNet,
     spec: &ModelSpec,
+    hw: (usize, usize),
     batches: &[usize],
     threads: usize,
     plan: RunPlan,
     device: &Device,
 ) -> Result<Vec<BenchResult>> {
     plan.validate()?;
-    let flops = flops_per_frame(net, spec, device)?;
+    let flops = flops_per_frame(net, spec, hw, device)?;
     let mut out = Vec::with_capacity(batches.len());
     for &b in batches {
         if b == 0 {
             return Err(Error::invalid("batch sizes must be at least 1"));
         }
-        let x = random_input(spec, b, device)?;
+        let x = random_input_hw(spec, b, hw, device)?;
         let samples = time_ms(plan, || {
             net.forward_t(&x, false)?;
+            // A CUDA device queues the work: wait for it (a no-op on CPU).
+            device.synchronize()?;
             Ok(())
         })?;
         let per_frame: Vec<f64> = samples.iter().map(|t| t / b as f64).collect();
@@ -172,6 +190,7 @@ pub fn sgemm_peak_gflops(n: usize, tries: usize, device: &Device) -> Result<f64>
     };
     let samples = time_ms(plan, || {
         a.matmul(&b)?;
+        device.synchronize()?;
         Ok(())
     })?;
     let (_, best, _) = summarize(&samples);

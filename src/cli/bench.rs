@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
 use clap::{Args, Subcommand};
 
-use super::{Format, ModelArgs};
+use super::{DeviceArgs, Format, ModelArgs};
 use crate::bench::{self, layers::format_table, BenchReport, RunPlan};
 use crate::error::{Error, Result};
 use crate::model::{weights, Arch, ModelSpec};
@@ -52,6 +52,8 @@ pub struct BenchTrainArgs {
 pub struct BenchForwardArgs {
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// Comma-separated batch sizes.
     #[arg(long, default_value = "1")]
     pub batch: String,
@@ -64,6 +66,10 @@ pub struct BenchForwardArgs {
     /// Network input side (same as --input-size).
     #[arg(long)]
     pub size: Option<usize>,
+    /// Time the full-frame input of a WIDTHxHEIGHT frame instead (e.g.
+    /// 640x480: `--geometry full`, padded to the network's multiple).
+    #[arg(long, value_name = "WxH", conflicts_with = "size")]
+    pub frame: Option<String>,
     #[arg(long, value_enum, default_value = "text")]
     pub format: Format,
     /// Also time each layer of one forward at the first batch size, as
@@ -101,9 +107,33 @@ fn spec_of(model: &ModelArgs, size: Option<usize>) -> Result<ModelSpec> {
     Ok(spec)
 }
 
+/// (height, width) of the padded network input for a `WxH` frame.
+fn full_frame_input(frame: &str, multiple: usize) -> Result<(usize, usize)> {
+    let bad = || {
+        Error::invalid(format!(
+            "--frame {frame:?}: expected WIDTHxHEIGHT, e.g. 640x480"
+        ))
+    };
+    let (w, h) = frame.split_once('x').ok_or_else(bad)?;
+    let (w, h): (usize, usize) = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if w == 0 || h == 0 || w > 8192 || h > 8192 {
+        return Err(bad());
+    }
+    Ok(crate::preprocess::full_frame_sides(w, h, multiple))
+}
+
 fn forward(a: BenchForwardArgs) -> Result<()> {
     let spec = spec_of(&a.model, a.size)?;
-    let dev = Device::Cpu;
+    // Saving random weights needs no GPU: they are written from the CPU.
+    let dev = if a.save_weights.is_some() {
+        a.device.spec()?;
+        Device::Cpu
+    } else {
+        a.device.open()?
+    };
     if let Some(path) = &a.save_weights {
         let (varmap, _) = weights::build_random(&spec, &dev)?;
         randomize_batch_norm(&varmap)?;
@@ -125,16 +155,20 @@ fn forward(a: BenchForwardArgs) -> Result<()> {
         None => weights::random_inference_network(&spec, &dev)?,
     };
     let threads = super::threads();
+    let hw = match &a.frame {
+        None => (spec.input_size, spec.input_size),
+        Some(f) => full_frame_input(f, spec.input_multiple())?,
+    };
     eprintln!(
-        "bench {} at {}x{}, batches {batches:?}, {threads} threads, {} warm-up + {} runs",
+        "bench {} at {}x{} (width x height), batches {batches:?}, {threads} threads, {} warm-up + {} runs",
         spec.id(),
-        spec.input_size,
-        spec.input_size,
+        hw.1,
+        hw.0,
         a.warmup,
         a.runs
     );
     let sgemm = bench::sgemm_peak_gflops(a.sgemm_size, 3, &dev)?;
-    let results = bench::bench_forward(net.as_ref(), &spec, &batches, threads, plan, &dev)?;
+    let results = bench::bench_forward(net.as_ref(), &spec, hw, &batches, threads, plan, &dev)?;
     let nn_plan = RunPlan {
         warmup: 1,
         runs: a.runs.max(5),

@@ -2,12 +2,11 @@
 
 use std::path::PathBuf;
 
-use candle_core::Device;
 use clap::Args;
 
-use super::{Format, ModelArgs};
+use super::{DeviceArgs, Format, ModelArgs};
 use crate::error::{Error, Result};
-use crate::geometry::{detection_region, CameraProfile};
+use crate::geometry::{detection_region, CameraProfile, CameraView};
 use crate::image_io::{read_depth_file, read_rgb_file, Frame};
 use crate::output::DetectOutput;
 use crate::pipeline::Detector;
@@ -17,6 +16,8 @@ use crate::preprocess::InputGeometry;
 pub struct DetectArgs {
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// RGB image (PNG or JPEG, 8-bit).
     #[arg(long)]
     pub rgb: Option<PathBuf>,
@@ -57,6 +58,9 @@ pub enum GeometryArg {
     Resize,
     /// The --roi rectangle, resized to the network size.
     Roi,
+    /// The whole frame at native scale (padded to what the network needs):
+    /// every pixel searched in one pass, at several times the cost.
+    Full,
 }
 
 pub fn run(a: DetectArgs) -> Result<()> {
@@ -91,7 +95,9 @@ pub fn run(a: DetectArgs) -> Result<()> {
         (Some(GeometryArg::Crop), _) | (None, None) => InputGeometry::CenterCrop,
         (Some(GeometryArg::Resize), _) => InputGeometry::Resize,
         (Some(GeometryArg::Roi), _) => parse_roi(a.roi.as_deref())?,
-        (None, Some([x, y, w, h])) => InputGeometry::Roi {
+        (Some(GeometryArg::Full), _) => InputGeometry::full_for(&spec),
+        (None, Some(CameraView::FullFrame)) => InputGeometry::full_for(&spec),
+        (None, Some(CameraView::Rect([x, y, w, h]))) => InputGeometry::Roi {
             x: x as usize,
             y: y as usize,
             width: w as usize,
@@ -99,7 +105,7 @@ pub fn run(a: DetectArgs) -> Result<()> {
         },
     };
 
-    let detector = Detector::load_source(spec.clone(), card.clone(), &weights, Device::Cpu)?;
+    let detector = Detector::load_source(spec.clone(), card.clone(), &weights, a.device.open()?)?;
     let mut post = detector.default_post_config();
     post.top_k = a.top_k;
     post.min_quality = a.min_quality;

@@ -3,24 +3,28 @@
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 
-use candle_core::Device;
 use clap::Args;
 
-use super::{Format, ModelArgs};
+use super::{DeviceArgs, Format, ModelArgs};
 use crate::data::{split, Dataset, DatasetSpec, SplitKind};
 use crate::error::{Error, Result};
 use crate::eval::{evaluate, overlay, EvalConfig, EvalReport, ImageResult, Protocol};
+use crate::geometry::{detection_region, CameraProfile, CameraView};
 use crate::pipeline::Detector;
+use crate::preprocess::InputGeometry;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// cornell:DIR (DIR/*/pcd*cpos.txt) or jacquard:DIR (DIR/<object>/*_grasps.txt).
     #[arg(long)]
     pub dataset: String,
     /// reference: the reference dataset crops (GT-centred for Cornell); deploy: the
-    /// view `graspd detect` uses (centre crop / resize), placed without the GT.
+    /// view `graspd detect` uses (centre crop / resize), placed without the GT;
+    /// full: the whole frame at native scale (`graspd detect --geometry full`).
     #[arg(long, default_value = "reference")]
     pub protocol: String,
     /// Which samples: all, image:K/F[@SEED], image:FRAC[@SEED], object:K/F, object:FRAC
@@ -35,6 +39,11 @@ pub struct EvalArgs {
     pub batch: usize,
     #[arg(long, value_enum, default_value = "text")]
     pub format: Format,
+    /// A camera profile whose `roi` places the view instead of the protocol
+    /// (as `graspd serve` does for a request naming it): a rectangle, "workspace"
+    /// or "full". With --protocol deploy only; GT mapped as under deploy.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
     /// Write an overlay PNG of every failed image here (GT green, prediction red).
     #[arg(long)]
     pub save_failures: Option<PathBuf>,
@@ -55,11 +64,40 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if let Some(dir) = &a.save_failures {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    let detector = Detector::load_source(spec.clone(), card.clone(), &weights, Device::Cpu)?;
+    let detector = Detector::load_source(spec.clone(), card.clone(), &weights, a.device.open()?)?;
+    let view = match &a.camera {
+        None => None,
+        Some(_) if protocol != Protocol::Deploy => {
+            return Err(Error::invalid(
+                "--camera places the view as a deployment would: use it with --protocol deploy",
+            ))
+        }
+        Some(path) => {
+            let cam = CameraProfile::load(path)?;
+            let view = match detection_region(&cam)? {
+                None => {
+                    return Err(Error::invalid(format!(
+                        "--camera {}: the profile has no roi",
+                        path.display()
+                    )))
+                }
+                Some(CameraView::FullFrame) => InputGeometry::full_for(&spec),
+                Some(CameraView::Rect([x, y, w, h])) => InputGeometry::Roi {
+                    x: x as usize,
+                    y: y as usize,
+                    width: w as usize,
+                    height: h as usize,
+                },
+            };
+            eprintln!("view from {}: {view:?}", path.display());
+            Some(view)
+        }
+    };
     let cfg = EvalConfig {
         protocol,
         top_k: a.top_k,
         batch: a.batch.max(1),
+        view,
     };
     let tty = std::io::stderr().is_terminal();
     let n = indices.len();
@@ -82,7 +120,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let report = EvalReport {
         model: spec.id(),
         dataset: ds_spec.to_string(),
-        protocol: protocol.to_string(),
+        protocol: match &a.camera {
+            None => protocol.to_string(),
+            Some(p) => format!("{protocol}, view of camera {}", p.display()),
+        },
         split: split_kind.to_string(),
         top_k: a.top_k,
         summary,

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use candle_core::{DType, Device, Tensor};
 use clap::Args;
 
-use super::ModelArgs;
+use super::{DeviceArgs, ModelArgs};
 use crate::error::{Error, Result};
 use crate::model::weights;
 
@@ -15,6 +15,8 @@ use crate::model::weights;
 pub struct ForwardArgs {
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// safetensors file holding tensor `x` of shape [N, C, H, W].
     #[arg(long)]
     pub input: PathBuf,
@@ -29,7 +31,8 @@ pub struct ForwardArgs {
 pub fn run(a: ForwardArgs) -> Result<()> {
     let card = a.model.resolve()?;
     let spec = card.spec();
-    let net = weights::load_source(&spec, &a.model.weights_source()?, &Device::Cpu)?;
+    let device = a.device.open()?;
+    let net = weights::load_source(&spec, &a.model.weights_source()?, &device)?;
     if !a.input.is_file() {
         return Err(Error::io(
             &a.input,
@@ -47,7 +50,8 @@ pub fn run(a: ForwardArgs) -> Result<()> {
                 a.tensor
             ))
         })?
-        .to_dtype(DType::F32)?;
+        .to_dtype(DType::F32)?
+        .to_device(&device)?;
     check_input(&x, spec.in_channels())?;
     let maps = net.forward_t(&x, false)?;
     let out: HashMap<String, Tensor> = [
@@ -57,8 +61,8 @@ pub fn run(a: ForwardArgs) -> Result<()> {
         ("width", maps.width),
     ]
     .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
+    .map(|(k, v)| Ok((k.to_string(), v.to_device(&Device::Cpu)?)))
+    .collect::<Result<_>>()?;
     candle_core::safetensors::save(&out, &a.output).map_err(|e| match e {
         candle_core::Error::Io(io) => Error::io(&a.output, io),
         other => Error::from(other),

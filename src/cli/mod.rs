@@ -21,7 +21,7 @@ use std::sync::OnceLock;
 
 use clap::{Parser, Subcommand};
 
-pub use model_args::ModelArgs;
+pub use model_args::{DeviceArgs, ModelArgs};
 
 #[derive(Parser, Debug)]
 #[command(

@@ -3,8 +3,10 @@
 
 use std::path::PathBuf;
 
+use candle_core::Device;
 use clap::Args;
 
+use crate::device::DeviceSpec;
 use crate::error::{Error, Result};
 use crate::model::weights::WeightsSource;
 use crate::model::{embedded, Arch, McfgVariant, Modality, ModelCard, ModelSpec};
@@ -106,5 +108,28 @@ impl ModelArgs {
             s.push_str(&format!(" modality {m}"));
         }
         s
+    }
+}
+
+/// `--device`: where the network runs. On the subcommands that load one for
+/// inference (serve, detect, eval, forward, model-info, bench forward).
+#[derive(Args, Debug, Clone, Default)]
+pub struct DeviceArgs {
+    /// cpu (default), cuda or cuda:N: a GPU needs a CUDA build of graspd
+    /// (tools/cuda_build.sh, docs/gpu.md).
+    #[arg(long, value_name = "DEVICE")]
+    pub device: Option<String>,
+}
+
+impl DeviceArgs {
+    /// The flag, parsed; `None` when absent.
+    pub fn spec(&self) -> Result<Option<DeviceSpec>> {
+        self.device.as_deref().map(str::parse).transpose()
+    }
+
+    /// The device named (CPU without the flag), opened: a CUDA device that
+    /// cannot be used is an error here, before any weights load.
+    pub fn open(&self) -> Result<Device> {
+        self.spec()?.unwrap_or_default().open()
     }
 }

@@ -5,7 +5,7 @@ use candle_core::{DType, Device, Tensor};
 use clap::Args;
 use serde::Serialize;
 
-use super::{Format, ModelArgs};
+use super::{DeviceArgs, Format, ModelArgs};
 use crate::error::Result;
 use crate::model::summary::{with_recorder, LayerRecord};
 use crate::model::weights;
@@ -14,6 +14,8 @@ use crate::model::weights;
 pub struct ModelInfoArgs {
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     #[arg(long, value_enum, default_value = "text")]
     pub format: Format,
 }
@@ -29,16 +31,17 @@ pub struct ModelInfo {
     pub layers: Vec<LayerRecord>,
 }
 
-/// Build the architecture (random weights unless --weights) and measure it.
-pub fn model_info(args: &ModelArgs) -> Result<ModelInfo> {
+/// Build the architecture (random weights unless --weights) and measure it,
+/// the forward pass on `device`.
+pub fn model_info(args: &ModelArgs, device: &Device) -> Result<ModelInfo> {
     let card = args.resolve()?;
     let spec = card.spec();
     let net = match &args.weights {
-        Some(w) => weights::load_network(&spec, w, &Device::Cpu)?,
-        None => weights::build_random(&spec, &Device::Cpu)?.1,
+        Some(w) => weights::load_network(&spec, w, device)?,
+        None => weights::build_random(&spec, device)?.1,
     };
     let s = spec.input_size;
-    let x = Tensor::zeros((1, spec.in_channels(), s, s), DType::F32, &Device::Cpu)?;
+    let x = Tensor::zeros((1, spec.in_channels(), s, s), DType::F32, device)?;
     let (maps, layers) = with_recorder(|| net.forward_t(&x, false));
     let maps = maps?;
     Ok(ModelInfo {
@@ -52,7 +55,7 @@ pub fn model_info(args: &ModelArgs) -> Result<ModelInfo> {
 }
 
 pub fn run(a: ModelInfoArgs) -> Result<()> {
-    let info = model_info(&a.model)?;
+    let info = model_info(&a.model, &a.device.open()?)?;
     match a.format {
         Format::Json => println!(
             "{}",

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::ModelArgs;
+use super::{DeviceArgs, ModelArgs};
 use crate::config::{Config, Overrides};
 use crate::error::{Error, Result};
 use crate::server::{run as serve, Listeners};
@@ -25,6 +25,9 @@ pub struct ServeArgs {
     /// the configured value (model.* in the config file or GRASPD_MODEL_*) alone.
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Overrides model.device.
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// Camera profile directory (*.toml).
     #[arg(long)]
     pub cameras: Option<PathBuf>,
@@ -53,6 +56,7 @@ impl ServeArgs {
             channel_size: m.channel_size,
             width_scale: m.width_scale,
             weights: m.weights.clone(),
+            device: self.device.spec()?,
             cameras_dir: self.cameras.clone(),
             log_level: self.log_level.clone(),
             log_format: self.log_format.as_deref().map(str::parse).transpose()?,

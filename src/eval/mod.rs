@@ -19,7 +19,7 @@ use crate::data::{jacquard, Dataset, DatasetFormat, GraspRect, Sample};
 use crate::error::Result;
 use crate::pipeline::Detector;
 use crate::postprocess::PixelGrasp;
-use crate::preprocess::Preprocessed;
+use crate::preprocess::{InputGeometry, Preprocessed};
 
 #[derive(Clone, Debug)]
 pub struct EvalConfig {
@@ -28,6 +28,9 @@ pub struct EvalConfig {
     pub top_k: usize,
     /// Frames per network forward.
     pub batch: usize,
+    /// A camera's view in place of the protocol's (`--camera`: its `roi`, as
+    /// `graspd serve` would place it); deploy and full only.
+    pub view: Option<InputGeometry>,
 }
 
 impl Default for EvalConfig {
@@ -36,6 +39,7 @@ impl Default for EvalConfig {
             protocol: Protocol::Reference,
             top_k: 1,
             batch: 4,
+            view: None,
         }
     }
 }
@@ -111,7 +115,7 @@ fn renormalise_full_frame(pre: &mut Preprocessed, sample: &Sample) {
         return;
     }
     let shift = m_net - (sum / n as f64) as f32;
-    let plane = pre.size * pre.size;
+    let plane = pre.height * pre.width;
     for v in &mut pre.data[..plane] {
         *v += shift;
     }
@@ -133,7 +137,12 @@ fn prepare(det: &Detector, ds: &Dataset, i: usize, cfg: &EvalConfig) -> Result<O
     }
     let size = det.spec().input_size;
     let wh = sample.frame.size();
-    let geometry = cfg.protocol.geometry(ds.format, &gt64, wh, size)?;
+    let geometry = match &cfg.view {
+        Some(g) => *g,
+        None => cfg
+            .protocol
+            .geometry(ds.format, &gt64, wh, (size, det.spec().input_multiple()))?,
+    };
     let mut pre = det.preprocess(&sample.frame, &geometry)?;
     if cfg.protocol.normalises_full_frame(ds.format) && det.spec().modality.uses_depth() {
         renormalise_full_frame(&mut pre, &sample);

@@ -14,14 +14,16 @@ pub const PRED_COLOUR: [u8; 3] = [230, 0, 0];
 
 /// The network input as a picture: its colour crop, else its depth (near = bright).
 pub fn base_image(pre: &Preprocessed) -> RgbImage {
-    let s = pre.size as u32;
+    let (w, h) = (pre.valid_width, pre.valid_height);
     if let Some(rgb) = &pre.rgb_crop {
         if let Some(img) = RgbImage::from_raw(rgb.width as u32, rgb.height as u32, rgb.data.clone())
         {
             return img;
         }
     }
-    let plane = &pre.data[..(pre.size * pre.size).min(pre.data.len())];
+    // The depth plane's frame part (the tensor may be padded on the right).
+    let plane = &pre.data[..(pre.height * pre.width).min(pre.data.len())];
+    let at = |x: usize, y: usize| plane.get(y * pre.width + x).copied();
     let (lo, hi) = plane
         .iter()
         .filter(|v| v.is_finite())
@@ -29,8 +31,8 @@ pub fn base_image(pre: &Preprocessed) -> RgbImage {
             (l.min(v), h.max(v))
         });
     let span = if hi > lo { hi - lo } else { 1.0 };
-    RgbImage::from_fn(s, s, |x, y| {
-        let v = plane.get((y * s + x) as usize).copied().unwrap_or(lo);
+    RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        let v = at(x as usize, y as usize).unwrap_or(lo);
         let g = (255.0 * (1.0 - (v - lo) / span)).clamp(0.0, 255.0) as u8;
         Rgb([g, g, g])
     })

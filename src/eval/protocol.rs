@@ -32,6 +32,9 @@ pub enum Protocol {
     #[default]
     Reference,
     Deploy,
+    /// As `deploy`, with the whole frame at native scale as the view
+    /// (`--geometry full` of `graspd detect`).
+    Full,
 }
 
 impl FromStr for Protocol {
@@ -40,8 +43,9 @@ impl FromStr for Protocol {
         match s {
             "reference" => Ok(Protocol::Reference),
             "deploy" => Ok(Protocol::Deploy),
+            "full" => Ok(Protocol::Full),
             _ => Err(Error::invalid(format!(
-                "protocol '{s}': expected reference or deploy"
+                "protocol '{s}': expected reference, deploy or full"
             ))),
         }
     }
@@ -52,6 +56,7 @@ impl fmt::Display for Protocol {
         f.write_str(match self {
             Protocol::Reference => "reference",
             Protocol::Deploy => "deploy",
+            Protocol::Full => "full",
         })
     }
 }
@@ -87,15 +92,17 @@ pub fn cornell_crop_origin(
 }
 
 impl Protocol {
-    /// The network view of a `w` x `h` frame.
+    /// The network view of a `w` x `h` frame for a network of side `size`
+    /// whose input sides must be multiples of `multiple`.
     pub fn geometry(
         self,
         format: DatasetFormat,
         gt: &[Corners64],
         (w, h): (usize, usize),
-        size: usize,
+        (size, multiple): (usize, usize),
     ) -> Result<InputGeometry> {
         match (self, format) {
+            (Protocol::Full, _) => Ok(InputGeometry::Full { multiple }),
             (Protocol::Reference, DatasetFormat::Cornell) => {
                 let (x, y) = cornell_crop_origin(gt, w, h, size)?;
                 Ok(InputGeometry::Roi {
@@ -143,7 +150,7 @@ impl Protocol {
                     .map(|q| to_rect(q.map(|[x, y]| [snap(x * sx), snap(y * sy)])))
                     .collect()
             }
-            (Protocol::Deploy, _) => gt
+            (Protocol::Deploy | Protocol::Full, _) => gt
                 .iter()
                 .map(|q| {
                     to_rect(q.map(|[x, y]| {
@@ -180,7 +187,7 @@ mod tests {
         assert!(cornell_crop_origin(&br, 200, 480, 300).is_err());
         assert!(cornell_crop_origin(&[], 640, 480, 300).is_err());
         let g = Protocol::Reference
-            .geometry(DatasetFormat::Cornell, &gt, (640, 480), 224)
+            .geometry(DatasetFormat::Cornell, &gt, (640, 480), (224, 4))
             .unwrap();
         assert_eq!(
             g,
@@ -222,7 +229,7 @@ mod tests {
 
     #[test]
     fn deploy_geometry() {
-        let g = |f, wh| Protocol::Deploy.geometry(f, &[], wh, 300).unwrap();
+        let g = |f, wh| Protocol::Deploy.geometry(f, &[], wh, (300, 12)).unwrap();
         assert_eq!(
             g(DatasetFormat::Cornell, (640, 480)),
             InputGeometry::CenterCrop
@@ -234,5 +241,19 @@ mod tests {
         );
         assert!("other".parse::<Protocol>().is_err());
         assert_eq!("deploy".parse::<Protocol>().unwrap().to_string(), "deploy");
+        // Full: the whole frame at native scale, whatever the dataset; the GT
+        // goes through the (identity) transform as under deploy.
+        let full = Protocol::Full.geometry(DatasetFormat::Jacquard, &[], (1024, 1024), (300, 12));
+        assert_eq!(full.unwrap(), InputGeometry::Full { multiple: 12 });
+        assert_eq!("full".parse::<Protocol>().unwrap().to_string(), "full");
+        let t = PixelTransform {
+            offset_x: 0.0,
+            offset_y: 0.0,
+            scale_x: 1.0,
+            scale_y: 1.0,
+        };
+        let gt = [sq(10.0, 20.0, 30.0, 40.0)];
+        let n = Protocol::Full.network_gt(DatasetFormat::Cornell, &gt, &t, (640, 480), 224);
+        assert_eq!(n[0].corners[2], [30.0, 40.0]);
     }
 }

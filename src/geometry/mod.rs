@@ -18,4 +18,4 @@ pub use pose::{
     GraspPose, GraspPoseResult,
 };
 pub use profile::{CameraProfile, Extrinsics, Gripper, Workspace};
-pub use roi::{detection_region, ProfileRoi, RoiSource};
+pub use roi::{detection_region, CameraView, ProfileRoi, RoiSource};

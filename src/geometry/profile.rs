@@ -52,7 +52,8 @@ pub struct CameraProfile {
     pub workspace: Option<Workspace>,
     /// Where grasps are searched for when a request names this camera and no
     /// ROI: `[x, y, width, height]`, or `"workspace"` (the workspace box
-    /// projected into the image). Absent: the server's geometry (centre crop).
+    /// projected into the image), or `"full"` (the whole frame at native
+    /// scale). Absent: the server's geometry (centre crop).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub roi: Option<super::roi::ProfileRoi>,
 }

@@ -2,7 +2,8 @@
 //! an image rectangle (`roi = [x, y, width, height]`) or `roi = "workspace"`,
 //! the bounding rectangle of its robot-frame workspace box projected into the
 //! image. Deployment then crops there instead of at the image centre (the
-//! network sees that region resized to its input size).
+//! network sees that region resized to its input size). `roi = "full"` has
+//! the network search the whole frame at native scale instead.
 
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
@@ -29,13 +30,24 @@ pub enum RoiSource {
     /// The workspace box's eight corners projected (with the lens model) into
     /// the image; their bounding rectangle, clamped to the image.
     Workspace,
+    /// The whole frame at native scale (`--geometry full`): no rectangle.
+    Full,
 }
 
-/// The image rectangle `[x, y, width, height]` a profile's `roi` stands for,
-/// validated; `None` without a `roi`.
-pub fn detection_region(p: &CameraProfile) -> Result<Option<[u32; 4]>> {
+/// Where a profile has its grasps searched for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraView {
+    /// `[x, y, width, height]` in image pixels, resized to the network size.
+    Rect([u32; 4]),
+    /// The whole frame at native scale.
+    FullFrame,
+}
+
+/// What a profile's `roi` stands for, validated; `None` without a `roi`.
+pub fn detection_region(p: &CameraProfile) -> Result<Option<CameraView>> {
     let r = match p.roi {
         None => return Ok(None),
+        Some(ProfileRoi::Derived(RoiSource::Full)) => return Ok(Some(CameraView::FullFrame)),
         Some(ProfileRoi::Rect(r)) => r,
         Some(ProfileRoi::Derived(RoiSource::Workspace)) => workspace_region(p)?,
     };
@@ -49,7 +61,7 @@ pub fn detection_region(p: &CameraProfile) -> Result<Option<[u32; 4]>> {
             p.width, p.height
         )));
     }
-    Ok(Some(r))
+    Ok(Some(CameraView::Rect(r)))
 }
 
 fn workspace_region(p: &CameraProfile) -> Result<[u32; 4]> {
@@ -135,10 +147,16 @@ max = [0.2, 0.1, 0.5]
         p.roi = Some(ProfileRoi::Derived(RoiSource::Workspace));
         // The box top (z = 0.5) is 0.5 m away: +-0.2 m -> +-200 px, +-0.1 m -> +-100 px;
         // its bottom, 1 m away, projects inside that.
-        assert_eq!(detection_region(&p).unwrap(), Some([120, 140, 400, 200]));
+        assert_eq!(
+            detection_region(&p).unwrap(),
+            Some(CameraView::Rect([120, 140, 400, 200]))
+        );
         // A box reaching past the image edge is clamped to it.
         p.workspace.as_mut().unwrap().max[0] = 0.4;
-        assert_eq!(detection_region(&p).unwrap(), Some([120, 140, 520, 200]));
+        assert_eq!(
+            detection_region(&p).unwrap(),
+            Some(CameraView::Rect([120, 140, 520, 200]))
+        );
         // A corner above the camera cannot be projected.
         p.workspace.as_mut().unwrap().max[2] = 1.5;
         let e = detection_region(&p).unwrap_err().to_string();
@@ -155,7 +173,10 @@ max = [0.2, 0.1, 0.5]
         let mut p = top_down();
         assert_eq!(detection_region(&p).unwrap(), None);
         p.roi = Some(ProfileRoi::Rect([100, 80, 400, 300]));
-        assert_eq!(detection_region(&p).unwrap(), Some([100, 80, 400, 300]));
+        assert_eq!(
+            detection_region(&p).unwrap(),
+            Some(CameraView::Rect([100, 80, 400, 300]))
+        );
         let text = p.to_toml_string().unwrap();
         assert!(text.contains("roi = [100, 80, 400, 300]"), "{text}");
         assert_eq!(CameraProfile::from_toml_str(&text).unwrap(), p);
@@ -172,5 +193,14 @@ max = [0.2, 0.1, 0.5]
         assert!(text.contains("roi = \"workspace\""), "{text}");
         assert_eq!(CameraProfile::from_toml_str(&text).unwrap(), p);
         assert!(CameraProfile::from_toml_str(&text.replace("\"workspace\"", "\"table\"")).is_err());
+        // roi = "full": the whole frame, no rectangle to check.
+        let text = text.replace("\"workspace\"", "\"full\"");
+        let full = CameraProfile::from_toml_str(&text).unwrap();
+        assert_eq!(full.roi, Some(ProfileRoi::Derived(RoiSource::Full)));
+        assert_eq!(
+            detection_region(&full).unwrap(),
+            Some(CameraView::FullFrame)
+        );
+        assert!(full.to_toml_string().unwrap().contains("roi = \"full\""));
     }
 }

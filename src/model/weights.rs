@@ -239,6 +239,26 @@ mod tests {
     }
 
     #[test]
+    fn every_network_returns_maps_of_a_padded_full_frame_shape() {
+        // What InputGeometry::Full relies on: any sides that are multiples of
+        // input_multiple (here not square, and not the trained size) come back
+        // unchanged, for the fused inference path too.
+        let dev = Device::Cpu;
+        for arch in super::super::Arch::ALL {
+            let spec = ModelSpec::preset(arch);
+            let m = spec.input_multiple();
+            let (h, w) = (m * (48 / m), m * (72 / m + 1));
+            let (varmap, _) = build_random(&spec, &dev).unwrap();
+            let net = network_on_constants(&spec, &varmap, &dev).unwrap();
+            let x = Tensor::rand(-1f32, 1f32, (1, spec.in_channels(), h, w), &dev).unwrap();
+            let y = net.forward_t(&x, false).unwrap();
+            for t in [&y.pos, &y.cos, &y.sin, &y.width] {
+                assert_eq!(t.dims(), &[1, 1, h, w], "{arch} at {h}x{w}");
+            }
+        }
+    }
+
+    #[test]
     fn network_on_constants_computes_what_the_trainable_one_does() {
         let dev = Device::Cpu;
         let mut spec = ModelSpec::preset(super::super::Arch::GrConvNet3);

@@ -26,6 +26,21 @@ pub enum InputGeometry {
     /// inside the frame: left = `floor(center_x) - s/2`, top = `floor(center_y) - s/2`,
     /// then clamped, as the GG-CNN Cornell dataset code crops around the grasp centre.
     CropAt { center_x: f64, center_y: f64 },
+    /// The whole frame at its native scale, padded on the right and bottom
+    /// (edge values repeated) to a multiple of `multiple` (the network's
+    /// [`crate::model::ModelSpec::input_multiple`]), so a fully convolutional
+    /// network searches every pixel in one pass. The maps are cut back to the
+    /// frame before post-processing.
+    Full { multiple: usize },
+}
+
+impl InputGeometry {
+    /// The full-frame geometry for a network of `spec`.
+    pub fn full_for(spec: &crate::model::ModelSpec) -> InputGeometry {
+        InputGeometry::Full {
+            multiple: spec.input_multiple(),
+        }
+    }
 }
 
 /// A rectangle of the frame, and the size it is resampled to.
@@ -37,19 +52,44 @@ pub(crate) struct Region {
     pub height: usize,
 }
 
-impl Region {
-    pub fn needs_resize(&self, size: usize) -> bool {
-        self.width != size || self.height != size
+/// The network's view of a frame: which rectangle, at what size, in a
+/// tensor of what size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct View {
+    pub region: Region,
+    /// The region resampled to `out_h` x `out_w` (the network size, or the
+    /// region's own size for the full frame).
+    pub out_h: usize,
+    pub out_w: usize,
+    /// The tensor side: `out` padded to the network's multiple (equal to
+    /// `out` except for the full frame).
+    pub pad_h: usize,
+    pub pad_w: usize,
+}
+
+impl View {
+    fn square(region: Region, size: usize) -> View {
+        View {
+            region,
+            out_h: size,
+            out_w: size,
+            pad_h: size,
+            pad_w: size,
+        }
+    }
+
+    pub fn needs_resize(&self) -> bool {
+        self.region.width != self.out_w || self.region.height != self.out_h
     }
 
     /// Reference convention: `orig = offset + scale * net` with scale = region/size
     /// (e.g. 1024/224 and offset 0 for the Jacquard resize).
-    pub fn transform(&self, size: usize) -> PixelTransform {
+    pub fn transform(&self) -> PixelTransform {
         PixelTransform {
-            offset_x: self.x as f64,
-            offset_y: self.y as f64,
-            scale_x: self.width as f64 / size as f64,
-            scale_y: self.height as f64 / size as f64,
+            offset_x: self.region.x as f64,
+            offset_y: self.region.y as f64,
+            scale_x: self.region.width as f64 / self.out_w as f64,
+            scale_y: self.region.height as f64 / self.out_h as f64,
         }
     }
 }
@@ -61,12 +101,48 @@ fn too_small(kind: &str, w: usize, h: usize, size: usize) -> Error {
     ))
 }
 
-/// The frame rectangle for `geometry` on a `w` x `h` frame and network size `size`.
-pub(crate) fn region(geometry: &InputGeometry, w: usize, h: usize, size: usize) -> Result<Region> {
+/// The view for `geometry` on a `w` x `h` frame and network size `size`.
+pub(crate) fn view(geometry: &InputGeometry, w: usize, h: usize, size: usize) -> Result<View> {
     if size == 0 {
         return Err(Error::invalid("network input size must be positive"));
     }
+    if let InputGeometry::Full { multiple } = *geometry {
+        if multiple == 0 {
+            return Err(Error::invalid(
+                "full frame: the padding multiple must be positive",
+            ));
+        }
+        let (pad_h, pad_w) = full_frame_sides(w, h, multiple);
+        let region = Region {
+            x: 0,
+            y: 0,
+            width: w,
+            height: h,
+        };
+        return Ok(View {
+            region,
+            out_h: h,
+            out_w: w,
+            pad_h,
+            pad_w,
+        });
+    }
+    region(geometry, w, h, size).map(|r| View::square(r, size))
+}
+
+/// The (height, width) of the network input for a `w` x `h` frame under
+/// [`InputGeometry::Full`]: each side rounded up to `multiple` and to at least
+/// 32 (MSFEM's deepest group pools the 1/4-size bottleneck by 8).
+pub fn full_frame_sides(w: usize, h: usize, multiple: usize) -> (usize, usize) {
+    let multiple = multiple.max(1);
+    let pad = |n: usize| n.max(32).div_ceil(multiple) * multiple;
+    (pad(h), pad(w))
+}
+
+/// The frame rectangle for a geometry other than the full frame.
+fn region(geometry: &InputGeometry, w: usize, h: usize, size: usize) -> Result<Region> {
     match *geometry {
+        InputGeometry::Full { .. } => unreachable!("view() handles the full frame"),
         InputGeometry::CenterCrop => {
             if w < size || h < size {
                 return Err(too_small("centre crop", w, h, size));
@@ -137,9 +213,9 @@ mod tests {
     fn cornell_centre_crops() {
         let r = region(&InputGeometry::CenterCrop, 640, 480, 224).unwrap();
         assert_eq!((r.y, r.x), (128, 208));
-        let r = region(&InputGeometry::CenterCrop, 640, 480, 300).unwrap();
-        assert_eq!((r.y, r.x), (90, 170));
-        assert_eq!(r.transform(300).to_original(0.0, 0.0), (170.0, 90.0));
+        let v = view(&InputGeometry::CenterCrop, 640, 480, 300).unwrap();
+        assert_eq!((v.region.y, v.region.x), (90, 170));
+        assert_eq!(v.transform().to_original(0.0, 0.0), (170.0, 90.0));
         assert!(region(&InputGeometry::CenterCrop, 200, 480, 224).is_err());
     }
 
@@ -173,9 +249,9 @@ mod tests {
             width: 400,
             height: 300,
         };
-        let r = region(&roi, 640, 480, 224).unwrap();
-        assert!(r.needs_resize(224));
-        let t = r.transform(224);
+        let v = view(&roi, 640, 480, 224).unwrap();
+        assert!(v.needs_resize());
+        let t = v.transform();
         assert_eq!(t.to_original(224.0, 224.0), (500.0, 350.0));
         let bad = InputGeometry::Roi {
             x: 300,
@@ -184,10 +260,27 @@ mod tests {
             height: 300,
         };
         assert!(region(&bad, 640, 480, 224).is_err());
-        let t = region(&InputGeometry::Resize, 1024, 1024, 224)
+        let t = view(&InputGeometry::Resize, 1024, 1024, 224)
             .unwrap()
-            .transform(224);
+            .transform();
         assert_eq!(t.scale_x, 1024.0 / 224.0);
         assert_eq!(t.offset_x, 0.0);
+    }
+
+    #[test]
+    fn full_frame_is_native_scale_padded_to_the_multiple() {
+        let v = view(&InputGeometry::Full { multiple: 12 }, 640, 480, 300).unwrap();
+        assert_eq!((v.out_w, v.out_h, v.pad_w, v.pad_h), (640, 480, 648, 480));
+        assert!(!v.needs_resize());
+        let t = v.transform();
+        assert_eq!(
+            (t.offset_x, t.offset_y, t.scale_x, t.scale_y),
+            (0.0, 0.0, 1.0, 1.0)
+        );
+        // Smaller than the network size is fine; tiny frames are padded to
+        // what the bottleneck needs.
+        let v = view(&InputGeometry::Full { multiple: 4 }, 30, 101, 224).unwrap();
+        assert_eq!((v.pad_w, v.pad_h), (32, 104));
+        assert!(view(&InputGeometry::Full { multiple: 0 }, 30, 30, 224).is_err());
     }
 }

@@ -182,3 +182,57 @@ fn hand_built_inconsistent_frames_are_refused_not_panicked_on() {
     };
     assert!(preprocess(&frame, Modality::Rgb, 224, &InputGeometry::CenterCrop).is_err());
 }
+
+#[test]
+fn full_frame_keeps_native_scale_and_repeats_edges_into_the_padding() {
+    // 640x470 with a multiple of 12: 648x480, the frame in the top-left.
+    let (w, h) = (640, 470);
+    let frame = Frame::new(Some(rgb(w, h)), Some(with_holes(plane_depth(w, h)))).unwrap();
+    let full = InputGeometry::Full { multiple: 12 };
+    let p = preprocess(&frame, Modality::Rgbd, 300, &full).unwrap();
+    assert_eq!(
+        (p.height, p.width, p.valid_height, p.valid_width),
+        (480, 648, h, w)
+    );
+    assert_eq!(p.data.len(), 4 * 480 * 648);
+    assert_eq!(p.hole_mask.len(), w * h);
+    assert_eq!(
+        p.depth_crop.as_ref().map(|d| (d.height, d.width)),
+        Some((h, w))
+    );
+    let t = p.transform;
+    assert_eq!(
+        (t.offset_x, t.offset_y, t.scale_x, t.scale_y),
+        (0.0, 0.0, 1.0, 1.0)
+    );
+    // The frame part equals the same frame cut by a ROI of its own size (no
+    // resize, so the same crop, inpainting and normalisation).
+    let roi = InputGeometry::Roi {
+        x: 0,
+        y: 0,
+        width: w,
+        height: h,
+    };
+    let r = preprocess(&frame, Modality::Rgbd, 300, &roi).unwrap();
+    assert_eq!(r.valid_width, 300);
+    let same = preprocess(
+        &frame,
+        Modality::Rgbd,
+        300,
+        &InputGeometry::Full { multiple: 1 },
+    )
+    .unwrap();
+    assert_eq!((same.height, same.width), (h, w));
+    for c in 0..4 {
+        let padded = &p.data[c * 480 * 648..][..480 * 648];
+        let plain = &same.data[c * h * w..][..h * w];
+        for y in 0..480 {
+            for x in 0..648 {
+                // Right and bottom padding repeat the last column and row.
+                let src = plain[y.min(h - 1) * w + x.min(w - 1)];
+                assert_eq!(padded[y * 648 + x], src, "channel {c} at ({x}, {y})");
+            }
+        }
+    }
+    assert!(p.data.iter().all(|v| v.is_finite()));
+}

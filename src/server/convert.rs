@@ -7,7 +7,9 @@ use crate::geometry::{camera::Intrinsics, distortion::Distortion, CameraProfile}
 use crate::geometry::{ProfileRoi, RoiSource};
 use crate::pipeline::Detection;
 use crate::proto::v1 as pb;
-use crate::service::{DetectInput, DetectOutcome, ImageEncoding, ImageInput, Roi, ServiceError};
+use crate::service::{
+    DetectInput, DetectOutcome, ImageEncoding, ImageInput, RequestView, Roi, ServiceError,
+};
 
 fn encoding(img: &pb::Image) -> Result<ImageEncoding, ServiceError> {
     // Zero sizes are refused by the service, the same way for both transports.
@@ -61,6 +63,18 @@ pub fn detect_input(
             width: r.width,
             height: r.height,
         }),
+        view: match pb::Geometry::try_from(r.geometry) {
+            Ok(pb::Geometry::Unspecified) => None,
+            Ok(pb::Geometry::Crop) => Some(RequestView::Crop),
+            Ok(pb::Geometry::Resize) => Some(RequestView::Resize),
+            Ok(pb::Geometry::Full) => Some(RequestView::Full),
+            Err(_) => {
+                return Err(ServiceError::invalid(format!(
+                    "geometry {} is not a Geometry value",
+                    r.geometry
+                )))
+            }
+        },
         request_id: opt(r.request_id),
         client_id: opt(r.client_id),
         principal: None,
@@ -205,6 +219,7 @@ pub fn camera_to_proto(c: &CameraProfile) -> pb::CameraProfile {
             _ => Vec::new(),
         },
         roi_from_workspace: matches!(c.roi, Some(ProfileRoi::Derived(RoiSource::Workspace))),
+        roi_full_frame: matches!(c.roi, Some(ProfileRoi::Derived(RoiSource::Full))),
         depth_window_px: c.depth_window_px,
         description: c.description.clone().unwrap_or_default(),
     }
@@ -258,19 +273,20 @@ pub fn camera_from_proto(c: pb::CameraProfile) -> Result<CameraProfile, ServiceE
             min: arr3(w.min),
             max: arr3(w.max),
         }),
-        roi: match (c.roi.as_slice(), c.roi_from_workspace) {
-            ([], false) => None,
-            ([], true) => Some(ProfileRoi::Derived(RoiSource::Workspace)),
-            (&[x, y, w, h], false) => Some(ProfileRoi::Rect([x, y, w, h])),
-            (r, false) => {
+        roi: match (c.roi.as_slice(), c.roi_from_workspace, c.roi_full_frame) {
+            ([], false, false) => None,
+            ([], true, false) => Some(ProfileRoi::Derived(RoiSource::Workspace)),
+            ([], false, true) => Some(ProfileRoi::Derived(RoiSource::Full)),
+            (&[x, y, w, h], false, false) => Some(ProfileRoi::Rect([x, y, w, h])),
+            (r, false, false) => {
                 return Err(ServiceError::invalid(format!(
                     "camera.roi has {} values, expected 4 (x, y, width, height)",
                     r.len()
                 )))
             }
-            (_, true) => {
+            _ => {
                 return Err(ServiceError::invalid(
-                    "camera.roi and camera.roi_from_workspace are exclusive",
+                    "camera.roi, camera.roi_from_workspace and camera.roi_full_frame are exclusive",
                 ))
             }
         },

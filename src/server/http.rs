@@ -183,6 +183,8 @@ struct JsonDetect {
     top_k: u32,
     min_quality: Option<f32>,
     roi: Option<[u32; 4]>,
+    /// "crop", "resize" or "full".
+    geometry: Option<String>,
     request_id: Option<String>,
     client_id: Option<String>,
 }
@@ -244,6 +246,7 @@ pub fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
             width,
             height,
         }),
+        view: j.geometry.as_deref().map(str::parse).transpose()?,
         request_id: j.request_id,
         client_id: j.client_id,
         principal: None,
@@ -309,6 +312,7 @@ async fn from_multipart(req: Request) -> Result<DetectInput, ServiceError> {
             "top_k" => input.top_k = text()?.parse().map_err(num_err)?,
             "min_quality" => input.min_quality = Some(text()?.parse().map_err(float_err)?),
             "depth_scale" => input.depth_scale = Some(text()?.parse().map_err(float_err)?),
+            "geometry" => input.view = Some(text()?.parse()?),
             other => return Err(ServiceError::invalid(format!("unknown field {other:?}"))),
         }
     }

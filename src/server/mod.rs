@@ -15,7 +15,6 @@ use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use candle_core::Device;
 use tokio::net::TcpListener;
 use tokio::time::Duration;
 use tokio_stream::StreamExt;
@@ -118,7 +117,8 @@ pub fn load_detector(config: &Config) -> Result<Detector> {
     }
     let spec = card.spec();
     spec.validate()?;
-    Detector::load_source(spec, card, &source, Device::Cpu)
+    let device = m.device.open()?;
+    Detector::load_source(spec, card, &source, device)
 }
 
 /// Serves until `shutdown` resolves, then drains and returns `Ok`.
@@ -133,6 +133,7 @@ pub async fn run(
     let detector = load_detector(&config)?;
     let parameters = crate::model::weights::param_count(detector.spec())? as u64;
     let gpu = detector.device().is_cuda();
+    tracing::info!(device = %config.model.device, "model loaded");
     let source = weights_source(&config)?;
     let weights_sha256 = source.sha256()?;
     let cameras = CameraRegistry::load_with(&config.cameras.dir, config.cameras.read_only)?;

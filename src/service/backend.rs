@@ -31,7 +31,7 @@ impl DetectorBackend {
 
     /// The injected failure due for batch number `n` (1-based), if any.
     fn injected(&self, n: u64) -> Option<(bool, String)> {
-        let due = |every: u64| every > 0 && n % every == 0;
+        let due = |every: u64| every > 0 && n.is_multiple_of(every);
         let (p, e) = (
             self.faults.backend_panic_every,
             self.faults.backend_error_every,
@@ -56,9 +56,12 @@ impl DetectorBackend {
     }
 }
 
-/// Frames batch only with frames of the same tensor shape.
-pub fn shape_key(channels: usize, size: usize) -> u64 {
-    ((channels as u64) << 32) | (size as u64 & 0xFFFF_FFFF)
+/// Frames batch only with frames of the same tensor shape (channels below
+/// 2^16, sides below 2^24: far beyond `limits.max_image_pixels`).
+pub fn shape_key(channels: usize, height: usize, width: usize) -> u64 {
+    ((channels as u64 & 0xFFFF) << 48)
+        | ((height as u64 & 0xFF_FFFF) << 24)
+        | (width as u64 & 0xFF_FFFF)
 }
 
 impl BatchBackend for DetectorBackend {
@@ -66,7 +69,7 @@ impl BatchBackend for DetectorBackend {
     type Output = RawMaps;
 
     fn batch_key(input: &Preprocessed) -> u64 {
-        shape_key(input.channels, input.size)
+        shape_key(input.channels, input.height, input.width)
     }
 
     fn run_batch(&mut self, inputs: Vec<Preprocessed>) -> Vec<Result<RawMaps, EngineError>> {
@@ -195,8 +198,35 @@ mod tests {
 
     #[test]
     fn key_separates_shapes() {
-        assert_eq!(shape_key(1, 300), shape_key(1, 300));
-        assert_ne!(shape_key(1, 300), shape_key(4, 300));
-        assert_ne!(shape_key(1, 300), shape_key(1, 224));
+        assert_eq!(shape_key(1, 300, 300), shape_key(1, 300, 300));
+        assert_ne!(shape_key(1, 300, 300), shape_key(4, 300, 300));
+        assert_ne!(shape_key(1, 300, 300), shape_key(1, 224, 224));
+        assert_ne!(shape_key(1, 480, 640), shape_key(1, 640, 480));
+    }
+
+    #[test]
+    fn full_frame_maps_cover_the_frame_and_match_a_batch() {
+        // 80x72 padded to 80x72 (multiple 4) and 78x70 padded to 80x72: one
+        // tensor shape, so they batch, and each comes back at its own size.
+        let det = small_detector();
+        let full = InputGeometry::full_for(det.spec());
+        let mk = |w: usize, h: usize| {
+            let data = (0..w * h).map(|i| 0.6 + 0.001 * (i % 97) as f32).collect();
+            let f = Frame::new(None, Some(Map2::new(h, w, data))).unwrap();
+            det.preprocess(&f, &full).unwrap()
+        };
+        let (a, b) = (mk(80, 72), mk(78, 70));
+        assert_eq!((a.height, a.width), (b.height, b.width));
+        assert_eq!(
+            DetectorBackend::batch_key(&a),
+            DetectorBackend::batch_key(&b)
+        );
+        let mut backend = DetectorBackend::new(det);
+        let out = backend.run_batch(vec![a, b.clone()]);
+        let (ma, mb) = (out[0].as_ref().unwrap(), out[1].as_ref().unwrap());
+        assert_eq!((ma.pos.height, ma.pos.width), (72, 80));
+        assert_eq!((mb.pos.height, mb.pos.width), (70, 78));
+        let alone = backend.run_batch(vec![b]).pop().unwrap().unwrap();
+        assert!(alone.pos.max_abs_diff(&mb.pos) <= 1e-6);
     }
 }

@@ -147,6 +147,9 @@ pub struct DetectInput {
     pub top_k: u32,
     pub min_quality: Option<f32>,
     pub roi: Option<Roi>,
+    /// A named view (`geometry`): overrides the camera's `roi` and the
+    /// server's geometry; exclusive with `roi`.
+    pub view: Option<RequestView>,
     pub request_id: Option<String>,
     /// Fairness key; the camera id when absent.
     pub client_id: Option<String>,
@@ -267,6 +270,43 @@ pub fn decode_images(
 ) -> Result<Frame, ServiceError> {
     check_image_limits(lim, rgb.as_ref(), depth.as_ref())?;
     decode(rgb, depth, depth_scale, None)
+}
+
+/// The views a request can name (JSON / multipart `geometry`, gRPC
+/// `Geometry`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RequestView {
+    /// The centre crop of the network size.
+    Crop,
+    /// The whole frame resized to the network size.
+    Resize,
+    /// The whole frame at native scale, padded to what the network needs.
+    Full,
+}
+
+impl std::str::FromStr for RequestView {
+    type Err = ServiceError;
+    fn from_str(s: &str) -> Result<RequestView, ServiceError> {
+        match s {
+            "crop" => Ok(RequestView::Crop),
+            "resize" => Ok(RequestView::Resize),
+            "full" => Ok(RequestView::Full),
+            _ => Err(ServiceError::invalid(format!(
+                "geometry {s:?}: expected \"crop\", \"resize\" or \"full\" \
+                 (a rectangle goes in \"roi\")"
+            ))),
+        }
+    }
+}
+
+impl RequestView {
+    pub fn geometry(self, spec: &crate::model::ModelSpec) -> InputGeometry {
+        match self {
+            RequestView::Crop => InputGeometry::CenterCrop,
+            RequestView::Resize => InputGeometry::Resize,
+            RequestView::Full => InputGeometry::full_for(spec),
+        }
+    }
 }
 
 pub(crate) fn roi_geometry(r: Roi, (w, h): (usize, usize)) -> Result<InputGeometry, ServiceError> {

@@ -26,7 +26,7 @@ pub use engine::{
 };
 pub use errors::ServiceError;
 pub use inference_stats::{BatchSizeStats, CountNs, InferenceStats};
-pub use input::{decode_images, DetectInput, ImageEncoding, ImageInput, Roi};
+pub use input::{decode_images, DetectInput, ImageEncoding, ImageInput, RequestView, Roi};
 pub use metrics::Metrics;
 pub use outcome::{DetectOutcome, Timings};
 pub use rate_limit::ClientRateLimit;

@@ -30,7 +30,8 @@ pub struct DetectOutcome {
     pub image_height: usize,
     /// Network pixel -> original pixel.
     pub transform: PixelTransform,
-    pub network_size: usize,
+    /// Network-pixel (width, height) of the input's frame part.
+    pub network_view: (usize, usize),
     pub depth_holes: usize,
     pub timings: Timings,
     /// Frames in the forward pass this one shared.
@@ -57,7 +58,7 @@ impl DetectOutcome {
             image: ImageOutput {
                 width: self.image_width,
                 height: self.image_height,
-                crop: CropOutput::new(&self.transform, self.network_size),
+                crop: CropOutput::new(&self.transform, self.network_view),
                 depth_holes: self.depth_holes,
             },
             grasps: self.grasps(),

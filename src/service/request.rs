@@ -23,7 +23,7 @@ use super::rate_limit::ClientRateLimit;
 use super::{DetectInput, DetectOutcome, ImageInput, Roi, Timings};
 use super::{DrainReport, EngineConfig, EngineHandle, SubmitOptions};
 use crate::config::Config;
-use crate::geometry::{detection_region, CameraProfile};
+use crate::geometry::{detection_region, CameraProfile, CameraView};
 use crate::model::{ModelCard, ModelSpec};
 use crate::pipeline::attach_poses;
 use crate::postprocess::{detect_grasps, post_process_maps, PostConfig};
@@ -320,23 +320,37 @@ impl DetectService {
         }
         self.check_sizes(req.rgb.as_ref(), req.depth.as_ref())?;
 
-        let (spec, geometry) = (i.spec.clone(), lim.geometry);
-        // A request's own ROI wins; else the camera's region; else the server's.
-        let camera_roi = camera
+        let spec = i.spec.clone();
+        if req.roi.is_some() && req.view.is_some() {
+            return Err(ServiceError::invalid(
+                "roi and geometry both say where to look: send one",
+            ));
+        }
+        // The request's own ROI or view wins; else the camera's; else the server's.
+        let camera_view = camera
             .as_deref()
             .map(detection_region)
             .transpose()?
-            .flatten()
-            .map(|[x, y, width, height]| Roi {
-                x,
-                y,
-                width,
-                height,
-            });
-        let (rgb, depth, roi, cam) = (req.rgb, req.depth, req.roi, camera.clone());
+            .flatten();
+        let (roi, geometry) = match (req.roi, req.view, camera_view) {
+            (Some(r), _, _) => (Some(r), lim.geometry),
+            (None, Some(v), _) => (None, v.geometry(&spec)),
+            (None, None, Some(CameraView::Rect([x, y, width, height]))) => (
+                Some(Roi {
+                    x,
+                    y,
+                    width,
+                    height,
+                }),
+                lim.geometry,
+            ),
+            (None, None, Some(CameraView::FullFrame)) => (None, InputGeometry::full_for(&spec)),
+            (None, None, None) => (None, lim.geometry),
+        };
+        let (rgb, depth, cam) = (req.rgb, req.depth, camera.clone());
         let (frame, pre) = tokio::task::spawn_blocking(move || {
             let frame = decode(rgb, depth, depth_scale as f32, cam.as_deref())?;
-            let geometry = match roi.or(camera_roi) {
+            let geometry = match roi {
                 Some(r) => roi_geometry(r, frame.size())?,
                 None => geometry,
             };
@@ -348,7 +362,7 @@ impl DetectService {
         .map_err(join_err)??;
         let t1 = Instant::now();
 
-        let (transform, network_size) = (pre.transform, pre.size);
+        let (transform, network_view) = (pre.transform, (pre.valid_width, pre.valid_height));
         let depth_holes = pre.hole_mask.iter().filter(|&&h| h).count();
         let client_id = non_empty(req.client_id)
             .or_else(|| camera_id.clone())
@@ -398,7 +412,7 @@ impl DetectService {
             image_width,
             image_height,
             transform,
-            network_size,
+            network_view,
             depth_holes,
             timings: Timings {
                 decode_us: us(t1 - t0),

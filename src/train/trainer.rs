@@ -474,13 +474,13 @@ fn assemble(
         let mut maps: [Vec<f32>; 4] = std::array::from_fn(|_| vec![0f32; items.len() * plane]);
         if !taught.is_empty() {
             let soft = t.soft_targets(&taught, spec.input_size)?;
-            let mut j = 0;
-            for (i, _) in covers.iter().enumerate().filter(|(_, &c)| c) {
+            // The j-th taught view is batch frame i.
+            let frames = covers.iter().enumerate().filter(|(_, &c)| c);
+            for (j, (i, _)) in frames.enumerate() {
                 for (dst, src) in maps.iter_mut().zip(&soft) {
                     dst[i * plane..(i + 1) * plane]
                         .copy_from_slice(&src[j * plane..(j + 1) * plane]);
                 }
-                j += 1;
             }
         }
         b.teachers.push(SoftTargets {

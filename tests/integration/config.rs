@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use graspd::config::{Config, LogFormat, Overrides};
+use graspd::device::DeviceSpec;
 use graspd::model::spec::{Arch, Modality};
 use graspd::Error;
 
@@ -284,6 +285,7 @@ fn every_key_is_settable_from_the_environment_and_round_trips() {
     full.model.input_size = Some(320);
     full.model.channel_size = Some(32);
     full.model.width_scale = Some(100.5);
+    full.model.device = DeviceSpec::Cuda(1);
     full.batching.max_batch_size = 3;
     full.batching.max_wait_ms = 1.5;
     full.batching.queue_capacity = 9;

@@ -32,7 +32,7 @@ fn stride(protocol: Protocol) -> usize {
         .and_then(|s| s.parse().ok())
         .unwrap_or(match protocol {
             Protocol::Reference => 10,
-            Protocol::Deploy => 25,
+            Protocol::Deploy | Protocol::Full => 25,
         })
         .max(1)
 }
@@ -64,6 +64,7 @@ fn check_run(shared: &Path, run: &Value) -> Vec<String> {
         protocol,
         top_k: run["top_k"].as_u64().unwrap() as usize,
         batch: 4,
+        view: None,
     };
     let (summary, images) = evaluate(&det, &ds, &idx, &cfg, |_, _, _| Ok(())).unwrap();
     let tag = format!("{} {protocol}", run["weights"].as_str().unwrap());

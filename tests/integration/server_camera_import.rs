@@ -238,9 +238,11 @@ async fn calibration_files_become_profiles_over_both_transports() {
     let r = put_json(srv.http, "/v1/cameras/ros-cell", &prof).await;
     assert_eq!(r.status, 200, "{}", err_text(&r));
     let stored: graspd::geometry::CameraProfile = serde_json::from_value(r.json()).unwrap();
-    let want = graspd::geometry::detection_region(&stored)
-        .unwrap()
-        .unwrap();
+    let Some(graspd::geometry::CameraView::Rect(want)) =
+        graspd::geometry::detection_region(&stored).unwrap()
+    else {
+        panic!("a workspace roi is a rectangle");
+    };
     assert!(
         want[2] < 640 || want[3] < 480,
         "the workspace covers part of the image: {want:?}"
@@ -252,6 +254,65 @@ async fn calibration_files_become_profiles_over_both_transports() {
     let r = put_json(srv.http, "/v1/cameras/ros-cell", &prof).await;
     assert_eq!(r.status, 400);
     assert!(err_text(&r).contains("must lie inside"), "{}", err_text(&r));
+
+    // roi = "full": the whole 640x480 frame at native scale (padded for the
+    // network, cut back before post-processing), grasps anywhere in it.
+    prof["roi"] = json!("full");
+    let r = put_json(srv.http, "/v1/cameras/ros-cell", &prof).await;
+    assert_eq!(r.status, 200, "{}", err_text(&r));
+    assert_eq!(r.json()["roi"], "full");
+    let r = post_json(srv.http, "/v1/detect", &detect(None)).await;
+    assert_eq!(r.status, 200, "{}", err_text(&r));
+    let v = r.json();
+    assert_eq!(crop(&v), [0.0, 0.0, 640.0, 480.0]);
+    let scale = &v["image"]["crop"];
+    assert_eq!(
+        (scale["scale_x"].as_f64(), scale["scale_y"].as_f64()),
+        (Some(1.0), Some(1.0))
+    );
+    let grasps = v["grasps"].as_array().unwrap();
+    assert!(!grasps.is_empty(), "{v}");
+    for g in grasps {
+        let [x, y] = [0, 1].map(|i| g["center_px"][i].as_f64().unwrap());
+        assert!(
+            (0.0..640.0).contains(&x) && (0.0..480.0).contains(&y),
+            "{g}"
+        );
+    }
+    // The request's geometry wins over the camera's; roi and geometry together
+    // are ambiguous.
+    let mut j = detect(None);
+    j["geometry"] = json!("crop");
+    let r = post_json(srv.http, "/v1/detect", &j).await;
+    assert_eq!(r.status, 200, "{}", err_text(&r));
+    let c = crop(&r.json());
+    assert!(c[2] < 640.0 && c[0] > 0.0, "{c:?}");
+    j["roi"] = json!([200, 100, 224, 224]);
+    let r = post_json(srv.http, "/v1/detect", &j).await;
+    assert_eq!(r.status, 400);
+    assert!(err_text(&r).contains("send one"), "{}", err_text(&r));
+    j["roi"] = Value::Null;
+    j["geometry"] = json!("everywhere");
+    let r = post_json(srv.http, "/v1/detect", &j).await;
+    assert_eq!(r.status, 400);
+    assert!(err_text(&r).contains("or \\\"full\\\""), "{}", err_text(&r));
+    // gRPC: GEOMETRY_FULL on a camera without a region; the profile's
+    // roi_full_frame round-trips.
+    let cam = client
+        .get_camera(pb::GetCameraRequest {
+            id: "ros-cell".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(cam.roi_full_frame && cam.roi.is_empty() && !cam.roi_from_workspace);
+    let mut req = grpc_request(&tiff, "");
+    req.geometry = pb::Geometry::Full as i32;
+    let d = client.detect(req.clone()).await.unwrap().into_inner();
+    assert!(!d.grasps.is_empty(), "{d:?}");
+    req.geometry = 99;
+    let e = client.detect(req).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
 
     // Persisted as profiles: a restart serves them.
     srv.stop().await;
