@@ -415,6 +415,15 @@ pub fn python_venv(name: &str, packages: &[&str], check: &str) -> PathBuf {
 /// on port 0 for both listeners and returns the child with the HTTP and gRPC
 /// addresses from the line it prints. stderr keeps being drained on a thread
 /// so the child never blocks on a full pipe.
+/// A finished program's stdout then stderr, for assertions and messages.
+pub fn output_text(out: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
 pub fn serve_child(
     mut cmd: std::process::Command,
 ) -> (std::process::Child, SocketAddr, SocketAddr) {

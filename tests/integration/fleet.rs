@@ -54,11 +54,7 @@ fn round_robin_spreads_over_two_replicas_and_sigterm_of_one_fails_no_request() {
         .arg(a.id().to_string())
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     println!("{text}");
     // A drains within its drain timeout once signalled; one the script never
     // signalled (it failed early) is killed so that the test cannot hang.

@@ -49,11 +49,7 @@ async fn run(k6: &Path, srv: &Server, shared: &Path, script: &str, camera: &str)
         .output()
         .await
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     let summary: Value = serde_json::from_slice(&std::fs::read(&summary).unwrap_or_default())
         .unwrap_or_else(|e| panic!("{script}: no summary ({e}):\n{text}"));
     println!("{script} (camera {camera:?}): exit {:?}", out.status.code());

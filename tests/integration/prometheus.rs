@@ -60,11 +60,7 @@ fn promtool(args: &[&str], dir: &Path) {
         .current_dir(dir)
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     assert!(out.status.success(), "promtool {args:?}:\n{text}");
     println!("promtool {args:?}: {}", text.lines().last().unwrap_or(""));
 }

@@ -138,11 +138,7 @@ async fn tritonclient_speaks_oip_to_graspd_and_gets_detects_grasps() {
         .output()
         .await
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     assert!(out.status.success(), "tritonclient checks failed:\n{text}");
     assert!(text.contains("tritonclient: all checks passed"), "{text}");
     let results: Value =

@@ -9,7 +9,7 @@ use crate::common;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use common::{camera_dir, config, depth, grpc_request, python_venv, temp_dir};
+use common::{camera_dir, config, depth, grpc_request, output_text, python_venv, temp_dir};
 use graspd::proto::v1 as pb;
 use graspd::proto::v1::grasp_detector_client::GraspDetectorClient;
 use graspd::security::auth::token_hash_hex;
@@ -413,11 +413,7 @@ async fn grpcio_checks(f: &Fixture, grpc: std::net::SocketAddr) {
         .output()
         .await
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     assert!(out.status.success(), "grpcio checks failed:\n{text}");
     assert!(text.contains("grpcio: all checks passed"), "{text}");
 }
