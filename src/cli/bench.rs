@@ -109,20 +109,15 @@ fn spec_of(model: &ModelArgs, size: Option<usize>) -> Result<ModelSpec> {
 
 /// (height, width) of the padded network input for a `WxH` frame.
 fn full_frame_input(frame: &str, multiple: usize) -> Result<(usize, usize)> {
-    let bad = || {
-        Error::invalid(format!(
-            "--frame {frame:?}: expected WIDTHxHEIGHT, e.g. 640x480"
-        ))
-    };
-    let (w, h) = frame.split_once('x').ok_or_else(bad)?;
-    let (w, h): (usize, usize) = (
-        w.trim().parse().map_err(|_| bad())?,
-        h.trim().parse().map_err(|_| bad())?,
-    );
+    let (w, h) = super::synth::parse_size("--frame", frame)?;
     if w == 0 || h == 0 || w > 8192 || h > 8192 {
-        return Err(bad());
+        return Err(Error::invalid(format!(
+            "--frame {frame:?}: sides must be 1..=8192"
+        )));
     }
-    Ok(crate::preprocess::full_frame_sides(w, h, multiple))
+    Ok(crate::preprocess::full_frame_sides(
+        w as usize, h as usize, multiple,
+    ))
 }
 
 fn forward(a: BenchForwardArgs) -> Result<()> {

@@ -6,7 +6,7 @@ use clap::Args;
 
 use super::{DeviceArgs, Format, ModelArgs};
 use crate::error::{Error, Result};
-use crate::geometry::{detection_region, CameraProfile, CameraView};
+use crate::geometry::{detection_region, CameraProfile};
 use crate::image_io::{read_depth_file, read_rgb_file, Frame};
 use crate::output::DetectOutput;
 use crate::pipeline::Detector;
@@ -96,13 +96,7 @@ pub fn run(a: DetectArgs) -> Result<()> {
         (Some(GeometryArg::Resize), _) => InputGeometry::Resize,
         (Some(GeometryArg::Roi), _) => parse_roi(a.roi.as_deref())?,
         (Some(GeometryArg::Full), _) => InputGeometry::full_for(&spec),
-        (None, Some(CameraView::FullFrame)) => InputGeometry::full_for(&spec),
-        (None, Some(CameraView::Rect([x, y, w, h]))) => InputGeometry::Roi {
-            x: x as usize,
-            y: y as usize,
-            width: w as usize,
-            height: h as usize,
-        },
+        (None, Some(view)) => view.input_geometry(&spec),
     };
 
     let detector = Detector::load_source(spec.clone(), card.clone(), &weights, a.device.open()?)?;

@@ -9,9 +9,8 @@ use super::{DeviceArgs, Format, ModelArgs};
 use crate::data::{split, Dataset, DatasetSpec, SplitKind};
 use crate::error::{Error, Result};
 use crate::eval::{evaluate, overlay, EvalConfig, EvalReport, ImageResult, Protocol};
-use crate::geometry::{detection_region, CameraProfile, CameraView};
+use crate::geometry::{detection_region, CameraProfile};
 use crate::pipeline::Detector;
-use crate::preprocess::InputGeometry;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
@@ -81,13 +80,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
                         path.display()
                     )))
                 }
-                Some(CameraView::FullFrame) => InputGeometry::full_for(&spec),
-                Some(CameraView::Rect([x, y, w, h])) => InputGeometry::Roi {
-                    x: x as usize,
-                    y: y as usize,
-                    width: w as usize,
-                    height: h as usize,
-                },
+                Some(view) => view.input_geometry(&spec),
             };
             eprintln!("view from {}: {view:?}", path.display());
             Some(view)

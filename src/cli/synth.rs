@@ -67,9 +67,9 @@ pub fn parse_objects(s: &str) -> Result<(usize, usize)> {
     Ok((lo, hi))
 }
 
-/// `WxH`.
-pub fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let bad = || Error::invalid(format!("--size {s:?}: expected WxH, e.g. 640x480"));
+/// `WxH` given to the flag `flag`.
+pub fn parse_size(flag: &str, s: &str) -> Result<(u32, u32)> {
+    let bad = || Error::invalid(format!("{flag} {s:?}: expected WxH, e.g. 640x480"));
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
     let w = w.trim().parse::<u32>().map_err(|_| bad())?;
     let h = h.trim().parse::<u32>().map_err(|_| bad())?;
@@ -82,7 +82,7 @@ pub fn run(a: SynthArgs) -> Result<()> {
         None => builtin_profile(),
     };
     if let Some(s) = &a.size {
-        let (w, h) = parse_size(s)?;
+        let (w, h) = parse_size("--size", s)?;
         profile = resize_profile(&profile, w, h)?;
     }
     if let Some(j) = a.jaw_m {
@@ -169,7 +169,7 @@ mod tests {
         for bad in ["0..2", "3..1", "a..b", "1..99", ""] {
             assert!(parse_objects(bad).is_err(), "{bad}");
         }
-        assert_eq!(parse_size("160x120").unwrap(), (160, 120));
-        assert!(parse_size("160").is_err() && parse_size("ax1").is_err());
+        assert_eq!(parse_size("--size", "160x120").unwrap(), (160, 120));
+        assert!(parse_size("--size", "160").is_err() && parse_size("--size", "ax1").is_err());
     }
 }

@@ -43,6 +43,25 @@ pub enum CameraView {
     FullFrame,
 }
 
+impl CameraView {
+    /// The network view it stands for, for a network of `spec`.
+    pub fn input_geometry(
+        self,
+        spec: &crate::model::ModelSpec,
+    ) -> crate::preprocess::InputGeometry {
+        use crate::preprocess::InputGeometry;
+        match self {
+            CameraView::FullFrame => InputGeometry::full_for(spec),
+            CameraView::Rect([x, y, w, h]) => InputGeometry::Roi {
+                x: x as usize,
+                y: y as usize,
+                width: w as usize,
+                height: h as usize,
+            },
+        }
+    }
+}
+
 /// What a profile's `roi` stands for, validated; `None` without a `roi`.
 pub fn detection_region(p: &CameraProfile) -> Result<Option<CameraView>> {
     let r = match p.roi {
