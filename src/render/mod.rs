@@ -7,6 +7,8 @@
 //! stand out; its 1-based rank is written at its centre in [`LABEL`]. Grasps a
 //! camera limit filtered out are drawn dashed in [`FILTERED`] and unlabelled.
 
+pub mod heatmap;
+
 use image::{Rgb, RgbImage};
 use imageproc::drawing::BresenhamLineIter;
 

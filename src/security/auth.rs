@@ -242,6 +242,10 @@ pub fn grpc_need(path: &str) -> Need {
 pub fn http_need(method: &axum::http::Method, path: &str) -> Need {
     match path {
         "/healthz" | "/readyz" | "/v2/health/live" | "/v2/health/ready" => Need::Nothing,
+        // The viewer's page, script, style and synthetic example frames hold no
+        // data of the service; every call the page makes is checked as usual.
+        "/" => Need::Nothing,
+        p if p.starts_with("/ui/") && *method == axum::http::Method::GET => Need::Nothing,
         "/v1/detect" => Need::Scope(Scope::Detect),
         p if p.starts_with("/v2/models/") && p.ends_with("/infer") => Need::Scope(Scope::Detect),
         p if p.starts_with("/v1/cameras/")
@@ -430,6 +434,9 @@ mod tests {
         );
         assert_eq!(http_need(&Method::GET, "/v1/cameras/x"), Need::Token);
         assert_eq!(http_need(&Method::GET, "/metrics"), Need::Token);
+        assert_eq!(http_need(&Method::GET, "/"), Need::Nothing);
+        assert_eq!(http_need(&Method::GET, "/ui/app.js"), Need::Nothing);
+        assert_eq!(http_need(&Method::POST, "/ui/app.js"), Need::Token);
     }
 
     #[test]

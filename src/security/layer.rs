@@ -172,6 +172,8 @@ fn route_label(path: &str) -> &'static str {
         "/v1/model" => "/v1/model",
         "/metrics" => "/metrics",
         p if p.starts_with("/v1/cameras/") => "/v1/cameras/{id}",
+        "/" => "/",
+        p if p.starts_with("/ui/") => "/ui",
         _ => "other",
     }
 }

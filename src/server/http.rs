@@ -2,28 +2,29 @@
 //! oversize body is a JSON 413 like every other error, not a bare rejection.
 
 use axum::body::{to_bytes, Body};
-use axum::extract::{DefaultBodyLimit, FromRequest, Path, Request, State};
-use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::Extension;
 use axum::Router;
-use base64::Engine as _;
-use serde::Deserialize;
-use tokio::time::{Duration, Instant};
+use tokio::time::Instant;
 
 mod camera_import;
+mod detect;
+mod viewer;
+
+pub use detect::{from_json, from_multipart_body};
 
 use super::AppState;
 use crate::geometry::CameraProfile;
-use crate::render;
 use crate::security::{Access, Scope};
-use crate::service::{DetectInput, ImageEncoding, ImageInput, Roi, ServiceError};
+use crate::service::ServiceError;
 
 pub(crate) fn router(state: AppState) -> Router {
     let limit = state.max_body_bytes;
     Router::new()
-        .route("/v1/detect", axum::routing::post(detect))
+        .route("/v1/detect", axum::routing::post(detect::detect))
         .route("/v1/cameras", get(list_cameras))
         .route(
             "/v1/cameras/{id}",
@@ -34,6 +35,7 @@ pub(crate) fn router(state: AppState) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .merge(super::oip::routes())
+        .merge(viewer::routes())
         // Multipart re-reads the already bounded body; keep axum's own cap above it.
         .layer(DefaultBodyLimit::max(limit.saturating_add(1)))
         .with_state(state)
@@ -143,246 +145,6 @@ pub(crate) async fn read_body(body: Body, limit: usize) -> ApiResult<axum::body:
             ServiceError::invalid(format!("reading the body: {e}")).into()
         }
     })
-}
-
-fn deadline(h: &HeaderMap, t0: Instant) -> ApiResult<Option<Instant>> {
-    let Some(v) = h.get("x-deadline-ms") else {
-        return Ok(None);
-    };
-    let ms: u64 = v
-        .to_str()
-        .ok()
-        .and_then(|s| s.trim().parse().ok())
-        .ok_or_else(|| ServiceError::invalid("x-deadline-ms must be whole milliseconds"))?;
-    Ok(Some(t0 + Duration::from_millis(ms)))
-}
-
-#[derive(Deserialize)]
-#[serde(untagged)]
-enum JsonImage {
-    Base64(String),
-    Full {
-        data: String,
-        #[serde(default)]
-        encoding: Option<String>,
-        #[serde(default)]
-        width: usize,
-        #[serde(default)]
-        height: usize,
-    },
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct JsonDetect {
-    camera_id: Option<String>,
-    rgb: Option<JsonImage>,
-    depth: Option<JsonImage>,
-    depth_scale: Option<f64>,
-    #[serde(default)]
-    top_k: u32,
-    min_quality: Option<f32>,
-    roi: Option<[u32; 4]>,
-    /// "crop", "resize" or "full".
-    geometry: Option<String>,
-    request_id: Option<String>,
-    client_id: Option<String>,
-}
-
-fn parse_encoding(name: Option<&str>, w: usize, h: usize) -> Result<ImageEncoding, ServiceError> {
-    let (width, height) = (w, h);
-    Ok(match name.unwrap_or("auto") {
-        "auto" | "" => ImageEncoding::Auto,
-        "png" => ImageEncoding::Png,
-        "jpeg" | "jpg" => ImageEncoding::Jpeg,
-        "png16" => ImageEncoding::Png16,
-        "tiff_f32" | "tiff" => ImageEncoding::TiffF32,
-        "raw_u16" => ImageEncoding::RawU16 { width, height },
-        "raw_f32" => ImageEncoding::RawF32 { width, height },
-        "raw_rgb8" => ImageEncoding::RawRgb8 { width, height },
-        other => {
-            return Err(ServiceError::invalid(format!(
-                "unknown image encoding {other:?}"
-            )))
-        }
-    })
-}
-
-fn json_image(what: &str, img: Option<JsonImage>) -> Result<Option<ImageInput>, ServiceError> {
-    let (data, encoding, (w, h)) = match img {
-        None => return Ok(None),
-        Some(JsonImage::Base64(d)) => (d, ImageEncoding::Auto, (0, 0)),
-        Some(JsonImage::Full {
-            data,
-            encoding,
-            width,
-            height,
-        }) => (
-            data,
-            parse_encoding(encoding.as_deref(), width, height)?,
-            (width, height),
-        ),
-    };
-    let bytes = base64::engine::general_purpose::STANDARD
-        .decode(data.as_bytes())
-        .map_err(|e| ServiceError::invalid(format!("{what}: not base64: {e}")))?;
-    Ok(Some(ImageInput::with_declared(bytes, encoding, w, h)))
-}
-
-/// The JSON body of `POST /v1/detect` as a request (public for the fuzz targets).
-pub fn from_json(bytes: &[u8]) -> Result<DetectInput, ServiceError> {
-    let j: JsonDetect = serde_json::from_slice(bytes)
-        .map_err(|e| ServiceError::invalid(format!("malformed JSON: {e}")))?;
-    Ok(DetectInput {
-        camera_id: j.camera_id,
-        rgb: json_image("rgb", j.rgb)?,
-        depth: json_image("depth", j.depth)?,
-        depth_scale: j.depth_scale,
-        top_k: j.top_k,
-        min_quality: j.min_quality,
-        roi: j.roi.map(|[x, y, width, height]| Roi {
-            x,
-            y,
-            width,
-            height,
-        }),
-        view: j.geometry.as_deref().map(str::parse).transpose()?,
-        request_id: j.request_id,
-        client_id: j.client_id,
-        principal: None,
-        deadline: None,
-        want_maps: false,
-        trace_parent: None,
-        protocol: "http",
-    })
-}
-
-/// A multipart `POST /v1/detect` body as a request, given its content type
-/// (public for the fuzz targets).
-pub async fn from_multipart_body(
-    content_type: &str,
-    body: axum::body::Bytes,
-) -> Result<DetectInput, ServiceError> {
-    let req = axum::http::Request::builder()
-        .method("POST")
-        .uri("/v1/detect")
-        .header(header::CONTENT_TYPE, content_type)
-        .body(Body::from(body))
-        .map_err(|e| ServiceError::invalid(format!("multipart: {e}")))?;
-    from_multipart(req).await
-}
-
-async fn from_multipart(req: Request) -> Result<DetectInput, ServiceError> {
-    let mut mp = axum::extract::Multipart::from_request(req, &())
-        .await
-        .map_err(|e| ServiceError::invalid(format!("multipart: {e}")))?;
-    let mut input = DetectInput {
-        protocol: "http",
-        ..DetectInput::default()
-    };
-    let bad = |e: axum::extract::multipart::MultipartError| {
-        ServiceError::invalid(format!("multipart: {e}"))
-    };
-    while let Some(field) = mp.next_field().await.map_err(bad)? {
-        let name = field.name().unwrap_or_default().to_owned();
-        let data = field.bytes().await.map_err(bad)?;
-        let text = || {
-            std::str::from_utf8(&data)
-                .map(|s| s.trim().to_owned())
-                .map_err(|_| ServiceError::invalid(format!("field {name:?} is not UTF-8")))
-        };
-        let num_err = |_: std::num::ParseIntError| {
-            ServiceError::invalid(format!("field {name:?} is not a number"))
-        };
-        let float_err = |_: std::num::ParseFloatError| {
-            ServiceError::invalid(format!("field {name:?} is not a number"))
-        };
-        match name.as_str() {
-            "rgb" | "depth" => {
-                let img = ImageInput::new(data.to_vec(), ImageEncoding::Auto);
-                if name == "rgb" {
-                    input.rgb = Some(img);
-                } else {
-                    input.depth = Some(img);
-                }
-            }
-            "camera_id" => input.camera_id = Some(text()?),
-            "request_id" => input.request_id = Some(text()?),
-            "client_id" => input.client_id = Some(text()?),
-            "top_k" => input.top_k = text()?.parse().map_err(num_err)?,
-            "min_quality" => input.min_quality = Some(text()?.parse().map_err(float_err)?),
-            "depth_scale" => input.depth_scale = Some(text()?.parse().map_err(float_err)?),
-            "geometry" => input.view = Some(text()?.parse()?),
-            other => return Err(ServiceError::invalid(format!("unknown field {other:?}"))),
-        }
-    }
-    Ok(input)
-}
-
-async fn detect(State(s): State<AppState>, req: Request) -> Response {
-    let t0 = Instant::now();
-    let r = detect_inner(&s, req, t0).await;
-    finish(&s, "/v1/detect", t0, r)
-}
-
-async fn detect_inner(s: &AppState, req: Request, t0: Instant) -> ApiResult<Response> {
-    let ctype = req
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    let deadline = deadline(req.headers(), t0)?;
-    let (principal, parent) = caller_of(&req);
-    let wants_png = req
-        .headers()
-        .get_all(header::ACCEPT)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .any(|v| v.to_ascii_lowercase().contains("image/png"));
-    let is_json = ctype.starts_with("application/json");
-    let is_multipart = ctype.starts_with("multipart/form-data");
-    if !is_json && !is_multipart {
-        return Err(ApiError::unsupported(format!(
-            "content type {ctype:?}: use multipart/form-data or application/json"
-        )));
-    }
-    if s.draining.load(std::sync::atomic::Ordering::SeqCst) {
-        return Err(ServiceError::Unavailable("draining".into()).into());
-    }
-    let (parts, body) = req.into_parts();
-    let bytes = read_body(body, s.max_body_bytes).await?;
-    let mut input = if is_json {
-        from_json(&bytes)?
-    } else {
-        from_multipart(Request::from_parts(parts, Body::from(bytes))).await?
-    };
-    input.deadline = deadline;
-    input.principal = principal;
-    input.trace_parent = parent;
-    let outcome = s.svc.detect(input).await?;
-    if wants_png {
-        return drawn_png(&outcome).await;
-    }
-    Ok(json_response(
-        StatusCode::OK,
-        &outcome.to_output(s.svc.card()),
-    ))
-}
-
-/// The request's frame with its grasps drawn, as a PNG (on the blocking pool:
-/// encoding a 640x480 PNG is milliseconds of CPU).
-async fn drawn_png(o: &crate::service::DetectOutcome) -> ApiResult<Response> {
-    let frame = o.frame.clone();
-    let grasps: Vec<render::DrawnGrasp> = o.detections.iter().map(Into::into).collect();
-    let png = tokio::task::spawn_blocking(move || {
-        let bg = render::frame_background(&frame)?;
-        render::encode_png(&render::draw_grasps(&bg, &grasps))
-    })
-    .await
-    .map_err(|e| ServiceError::Internal(format!("drawing: {e}")))?
-    .map_err(|e| ServiceError::Internal(format!("drawing: {e}")))?;
-    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
 async fn list_cameras(State(s): State<AppState>) -> Response {

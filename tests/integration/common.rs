@@ -411,10 +411,6 @@ pub fn python_venv(name: &str, packages: &[&str], check: &str) -> PathBuf {
     python
 }
 
-/// Starts `cmd` (the real `graspd` binary with `serve` and its model flags)
-/// on port 0 for both listeners and returns the child with the HTTP and gRPC
-/// addresses from the line it prints. stderr keeps being drained on a thread
-/// so the child never blocks on a full pipe.
 /// A finished program's stdout then stderr, for assertions and messages.
 pub fn output_text(out: &std::process::Output) -> String {
     format!(
@@ -424,6 +420,41 @@ pub fn output_text(out: &std::process::Output) -> String {
     )
 }
 
+/// Debian's `package`, installed through apt when one of `binaries` is
+/// missing (`binary --version` must succeed afterwards).
+pub fn ensure_debian(package: &str, binaries: &[&str]) {
+    let have = |b: &str| {
+        std::process::Command::new(b)
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if binaries.iter().all(|b| have(b)) {
+        return;
+    }
+    for args in [
+        &["update", "-qq"][..],
+        &["install", "-y", "-qq", "--no-install-recommends", package],
+    ] {
+        let st = std::process::Command::new("apt-get")
+            .args(args)
+            .env("DEBIAN_FRONTEND", "noninteractive")
+            .status()
+            .unwrap_or_else(|e| {
+                panic!("apt-get runs (install Debian's {package} for this test): {e}")
+            });
+        assert!(st.success(), "apt-get {args:?} failed");
+    }
+    assert!(
+        binaries.iter().all(|b| have(b)),
+        "{package} did not install {binaries:?}"
+    );
+}
+
+/// Starts `cmd` (the real `graspd` binary with `serve` and its model flags)
+/// on port 0 for both listeners and returns the child with the HTTP and gRPC
+/// addresses from the line it prints. stderr keeps being drained on a thread
+/// so the child never blocks on a full pipe.
 pub fn serve_child(
     mut cmd: std::process::Command,
 ) -> (std::process::Child, SocketAddr, SocketAddr) {

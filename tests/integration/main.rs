@@ -46,3 +46,4 @@ mod service_engine;
 mod synth;
 mod train;
 mod train_parity;
+mod web_viewer;

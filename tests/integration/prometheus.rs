@@ -22,36 +22,7 @@ fn deploy(p: &str) -> PathBuf {
 
 /// Debian's prometheus and promtool, installed through apt when missing.
 fn ensure_prometheus() {
-    let have = |b: &str| {
-        Command::new(b)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if have("prometheus") && have("promtool") {
-        return;
-    }
-    for args in [
-        &["update", "-qq"][..],
-        &[
-            "install",
-            "-y",
-            "-qq",
-            "--no-install-recommends",
-            "prometheus",
-        ],
-    ] {
-        let st = Command::new("apt-get")
-            .args(args)
-            .env("DEBIAN_FRONTEND", "noninteractive")
-            .status()
-            .expect("apt-get runs (install Debian's prometheus to run this test)");
-        assert!(st.success(), "apt-get {args:?} failed");
-    }
-    assert!(
-        have("prometheus") && have("promtool"),
-        "prometheus did not install"
-    );
+    ensure_debian("prometheus", &["prometheus", "promtool"]);
 }
 
 fn promtool(args: &[&str], dir: &Path) {
