@@ -29,28 +29,8 @@ F=$SHARED/data/cornell/01/pcd0100
 HTTP=127.0.0.1:38280
 GRPC=127.0.0.1:38251
 rm -rf "$OUT/streams" "$OUT/metrics"
-mkdir -p "$OUT/cameras" "$OUT/streams" "$OUT/metrics"
-cp config/cameras/*.toml "$OUT/cameras/"
-cat >"$OUT/serve.toml" <<TOML
-[server]
-http_addr = "$HTTP"
-grpc_addr = "$GRPC"
-threads = ${THREADS:-2}
-[model]
-arch = "grconvnet3"
-weights = "$W"
-[batching]
-max_batch_size = 8
-max_wait_ms = 2.0
-queue_capacity = 64
-max_in_flight = 32
-[limits]
-default_deadline_ms = 30000
-[cameras]
-dir = "$OUT/cameras"
-[logging]
-level = "warn"
-TOML
+mkdir -p "$OUT/streams" "$OUT/metrics"
+tools/overload_serve_config.sh "$OUT" "$HTTP" "$GRPC" "$W" 32
 
 "$BIN" serve --config "$OUT/serve.toml" 2>"$OUT/serve.log" &
 SRV=$!
