@@ -375,15 +375,20 @@ pub fn grpc_code<T>(r: Result<tonic::Response<T>, tonic::Status>) -> tonic::Code
     r.map(|_| tonic::Code::Ok).unwrap_or_else(|e| e.code())
 }
 
+/// Cargo's target directory (`CARGO_TARGET_DIR`, else `target/`), where
+/// peer venvs and test artefacts live.
+pub fn target_dir() -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target"))
+}
+
 /// A Python venv under the target directory holding `packages` from PyPI,
 /// made once (reused while `check` imports cleanly); its interpreter's path.
 /// Each peer program gets its own venv: their pins clash (tritonclient's
 /// protobuf against grpcio-tools').
 pub fn python_venv(name: &str, packages: &[&str], check: &str) -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target"));
-    let venv = target.join(name);
+    let venv = target_dir().join(name);
     let python = venv.join("bin/python");
     let ok = |p: &Path| {
         std::process::Command::new(p)

@@ -14,13 +14,6 @@ use base64::Engine as _;
 use crate::common;
 use common::*;
 
-fn screenshots_dir() -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target"));
-    target.join("viewer-screenshots")
-}
-
 #[test]
 fn viewer_in_chromium_uploads_a_cornell_frame_shows_grasps_overlays_poses_and_imports_a_camera() {
     let Some(shared) = graspd::shared::shared_dir_or_skip("web_viewer") else {
@@ -40,7 +33,7 @@ fn viewer_in_chromium_uploads_a_cornell_frame_shows_grasps_overlays_poses_and_im
         .env("GRASPD_SERVER_THREADS", "1");
     let (mut child, http, _grpc) = serve_child(cmd);
 
-    let out_dir = screenshots_dir();
+    let out_dir = target_dir().join("viewer-screenshots");
     let _ = std::fs::remove_dir_all(&out_dir);
     let cornell = shared.join("data/cornell/01");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/viewer_playwright.py");

@@ -63,8 +63,9 @@ fn page(content_type: &'static str, body: &'static str) -> Response {
 struct Example {
     name: String,
     camera_id: String,
-    rgb_png: Vec<u8>,
-    depth_tiff: Vec<u8>,
+    // Bytes: each download shares the kept frame instead of copying ~1.6 MB.
+    rgb_png: bytes::Bytes,
+    depth_tiff: bytes::Bytes,
 }
 
 static EXAMPLES: OnceLock<Result<Vec<Example>, String>> = OnceLock::new();
@@ -94,8 +95,8 @@ fn render_examples() -> Result<Vec<Example>, String> {
                     scene.scene.objects.len()
                 ),
                 camera_id: scene.camera_id.clone(),
-                rgb_png: files.rgb_png,
-                depth_tiff: files.depth_tiff,
+                rgb_png: files.rgb_png.into(),
+                depth_tiff: files.depth_tiff.into(),
             })
         })
         .collect()
