@@ -21,6 +21,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
+        // Frames are megabytes: `Bytes` lets the server read them out of the
+        // received buffer and a client clone a request without copying them.
+        .bytes(".graspd.v1.Image.data")
         .compile_fds(fds)?;
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! What a detect request carries, transport-neutral, and the decoding of its
 //! images into a [`Frame`] (run on the blocking pool by the request path).
 
+use bytes::Bytes;
 use tokio::time::Instant;
 
 use super::errors::ServiceError;
@@ -79,7 +80,9 @@ impl ImageEncoding {
 
 #[derive(Clone, Debug, Default)]
 pub struct ImageInput {
-    pub bytes: Vec<u8>,
+    /// Shared, not owned: a frame arrives as one buffer of the transport
+    /// (the HTTP body's part, the gRPC message's field) and is read in place.
+    pub bytes: Bytes,
     pub encoding: ImageEncoding,
     /// Width and height the client declared for an encoded (PNG, JPEG, TIFF)
     /// image, which must then be its decoded size; `None` takes the file's
@@ -89,9 +92,9 @@ pub struct ImageInput {
 
 impl ImageInput {
     /// An image whose size comes from its bytes (or its raw encoding).
-    pub fn new(bytes: Vec<u8>, encoding: ImageEncoding) -> Self {
+    pub fn new(bytes: impl Into<Bytes>, encoding: ImageEncoding) -> Self {
         ImageInput {
-            bytes,
+            bytes: bytes.into(),
             encoding,
             declared_size: None,
         }
@@ -100,7 +103,12 @@ impl ImageInput {
     /// The transports' `width`/`height` fields: for raw encodings they are
     /// already in `encoding`; for encoded images 0 x 0 means "the file's size"
     /// and anything else is a size the decoded image must have.
-    pub fn with_declared(bytes: Vec<u8>, encoding: ImageEncoding, w: usize, h: usize) -> Self {
+    pub fn with_declared(
+        bytes: impl Into<Bytes>,
+        encoding: ImageEncoding,
+        w: usize,
+        h: usize,
+    ) -> Self {
         let declared = encoding.raw_dims().is_none() && (w, h) != (0, 0);
         ImageInput {
             declared_size: declared.then_some((w, h)),

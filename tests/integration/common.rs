@@ -224,7 +224,7 @@ pub fn grpc_request(tiff: &[u8], camera: &str) -> pb::DetectRequest {
     pb::DetectRequest {
         camera_id: camera.into(),
         depth: Some(pb::Image {
-            data: tiff.to_vec(),
+            data: tiff.to_vec().into(),
             ..Default::default()
         }),
         top_k: 5,

@@ -139,7 +139,7 @@ async fn generated_server_client_health_and_reflection_work_over_loopback() {
         camera_id: "d435".into(),
         request_id: "r1".into(),
         rgb: Some(Image {
-            data: vec![1, 2, 3],
+            data: vec![1, 2, 3].into(),
             encoding: ImageEncoding::RawRgb8 as i32,
             width: 1,
             height: 1,

@@ -48,7 +48,7 @@ impl Img {
             _ => 99,
         };
         pb::Image {
-            data: self.data.clone(),
+            data: self.data.clone().into(),
             encoding,
             width: self.w,
             height: self.h,

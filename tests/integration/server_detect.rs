@@ -317,7 +317,7 @@ async fn embedded_default_model_serves_without_a_weights_file() {
     let tiff = depth(&shared, 100);
     let mut req = grpc_request(&tiff, "cornell");
     req.rgb = Some(pb::Image {
-        data: rgb.clone(),
+        data: rgb.clone().into(),
         ..Default::default()
     });
     let g = srv.client().await.detect(req).await.unwrap().into_inner();

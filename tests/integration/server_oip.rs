@@ -72,7 +72,7 @@ async fn detect(srv: &Server, image: pb::Image, camera: &str) -> pb::DetectRespo
 
 fn tiff_image(shared: &Path, n: u32) -> pb::Image {
     pb::Image {
-        data: depth(shared, n),
+        data: depth(shared, n).into(),
         ..Default::default()
     }
 }
@@ -151,7 +151,7 @@ async fn tritonclient_speaks_oip_to_graspd_and_gets_detects_grasps() {
     let crop = detect(
         &srv,
         pb::Image {
-            data: crop,
+            data: crop.into(),
             encoding: pb::ImageEncoding::RawF32 as i32,
             width: w as u32,
             height: h as u32,

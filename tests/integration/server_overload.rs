@@ -61,7 +61,7 @@ async fn overload_is_refused_at_once_on_both_transports_and_every_request_answer
             tokio::spawn(async move { c.detect(tiny("")).await })
         })
         .collect();
-    let raw: Vec<u8> = tiny("").depth.unwrap().data;
+    let raw: Vec<u8> = tiny("").depth.unwrap().data.to_vec();
     let web: Vec<_> = (0..4)
         .map(|_| {
             let (addr, body) = (srv.http, raw.clone());

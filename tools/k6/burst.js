@@ -33,7 +33,7 @@ export const options = {
 
 export function burst() {
   client.connect(GRPC, { plaintext: true, timeout: '60s' });
-  const req = { camera_id: 'cornell', top_k: 5, rgb: { data: rgb }, depth: { data: depth } };
+  const req = { camera_id: __ENV.CAMERA || 'cornell', top_k: 5, rgb: { data: rgb }, depth: { data: depth } };
   const t0 = Date.now();
   const res = client.invoke('graspd.v1.GraspDetector/Detect', req, { timeout: '110s' });
   const ms = Date.now() - t0;

@@ -183,7 +183,7 @@ async fn from_multipart(req: Request) -> Result<(DetectInput, Option<MapsFormat>
         };
         match name.as_str() {
             "rgb" | "depth" => {
-                let img = ImageInput::new(data.to_vec(), ImageEncoding::Auto);
+                let img = ImageInput::new(data, ImageEncoding::Auto);
                 if name == "rgb" {
                     input.rgb = Some(img);
                 } else {
