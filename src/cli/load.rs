@@ -77,7 +77,7 @@ pub fn run(a: LoadArgs) -> Result<()> {
     let frame = match (&a.rgb, &a.depth) {
         (Some(r), Some(d)) => frames::from_files(r, d)?,
         _ => {
-            let (w, h) = frames::parse_size(&a.synthetic)?;
+            let (w, h) = super::synth::parse_size("--synthetic", &a.synthetic)?;
             frames::synthetic(w, h)?
         }
     };

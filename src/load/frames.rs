@@ -21,29 +21,16 @@ pub struct Frame {
 /// allocating gigabytes.
 pub const MAX_SYNTHETIC_SIDE: u32 = 4096;
 
-/// Parses `WxH`, e.g. `640x480`.
-pub fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| Error::invalid(format!("frame size '{s}' is not WxH")))?;
-    let parse = |v: &str| {
-        v.trim()
-            .parse::<u32>()
-            .map_err(|_| Error::invalid(format!("frame size '{s}' is not WxH")))
-    };
-    let (w, h) = (parse(w)?, parse(h)?);
-    if w < 8 || h < 8 || w > MAX_SYNTHETIC_SIDE || h > MAX_SYNTHETIC_SIDE {
-        return Err(Error::invalid(format!(
-            "synthetic frame {w}x{h} out of range 8..={MAX_SYNTHETIC_SIDE}"
-        )));
-    }
-    Ok((w, h))
-}
-
 /// A table 0.70 m from the camera with a box (0.62 m) and a cylinder (0.66 m) on
 /// it: depth PNG16 in millimetres (scale 0.001), RGB PNG with matching colours.
 /// Pure function of the size, so runs are comparable.
 pub fn synthetic(width: u32, height: u32) -> Result<Frame> {
+    let side = 8..=MAX_SYNTHETIC_SIDE;
+    if !side.contains(&width) || !side.contains(&height) {
+        return Err(Error::invalid(format!(
+            "synthetic frame {width}x{height} out of range 8..={MAX_SYNTHETIC_SIDE}"
+        )));
+    }
     let (w, h) = (width as f32, height as f32);
     let in_box = |x: f32, y: f32| (x - 0.35 * w).abs() < 0.08 * w && (y - 0.5 * h).abs() < 0.15 * h;
     let in_cyl = |x: f32, y: f32| {
@@ -126,10 +113,9 @@ mod tests {
     }
 
     #[test]
-    fn size_parsing() {
-        assert_eq!(parse_size("640x480").unwrap(), (640, 480));
-        assert!(parse_size("640").is_err());
-        assert!(parse_size("0x480").is_err());
-        assert!(parse_size("100000x10").is_err());
+    fn synthetic_sizes_are_bounded() {
+        assert!(synthetic(0, 480).is_err());
+        assert!(synthetic(100_000, 10).is_err());
+        assert!(synthetic(8, 8).is_ok());
     }
 }

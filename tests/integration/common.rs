@@ -476,9 +476,19 @@ pub fn serve_child(
         .find(|l| l.starts_with("graspd serve: http on"))
         .expect("serve prints its addresses");
     std::thread::spawn(move || lines.for_each(drop));
+    let (http, grpc) = listen_addrs(&line);
+    (child, http, grpc)
+}
+
+/// The HTTP and gRPC addresses of serve's "graspd serve: http on A, grpc on B"
+/// line (log lines before it do not contain "http on ").
+pub fn listen_addrs(line: &str) -> (SocketAddr, SocketAddr) {
     let addr = |after: &str| -> SocketAddr {
-        let rest = line.split(after).nth(1).unwrap();
+        let rest = line
+            .split(after)
+            .nth(1)
+            .unwrap_or_else(|| panic!("no {after:?} in {line:?}"));
         rest.split(',').next().unwrap().trim().parse().unwrap()
     };
-    (child, addr("http on "), addr("grpc on "))
+    (addr("http on "), addr("grpc on "))
 }

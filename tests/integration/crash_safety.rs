@@ -86,14 +86,7 @@ fn start(exe: &str, weights: &Path, cameras: &Path) -> (Child, SocketAddr) {
     let line = rx
         .recv_timeout(std::time::Duration::from_secs(300))
         .expect("graspd serve printed its address");
-    let addr = line
-        .split("http on ")
-        .nth(1)
-        .and_then(|s| s.split(',').next())
-        .unwrap()
-        .parse()
-        .unwrap();
-    (child, addr)
+    (child, common::listen_addrs(&line).0)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

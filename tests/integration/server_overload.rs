@@ -425,13 +425,7 @@ fn serve_cli_starts_answers_and_exits_zero_on_sigterm() {
         .find(|v| v["fields"]["message"] == "listening");
     let listening = listening.unwrap_or_else(|| panic!("no JSON 'listening' line in {logs:?}"));
     assert_eq!(listening["level"], "INFO");
-    let http_addr: std::net::SocketAddr = line
-        .split("http on ")
-        .nth(1)
-        .and_then(|s| s.split(',').next())
-        .unwrap_or_else(|| panic!("{line}"))
-        .parse()
-        .unwrap();
+    let http_addr = common::listen_addrs(&line).0;
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         for _ in 0..2400 {
