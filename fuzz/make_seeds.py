@@ -3,7 +3,8 @@
 python3 fuzz/make_seeds.py   (needs pillow and numpy; run from the repo root)
 Each seed is a tiny valid input of its target's format: 8x6 images in every
 encoding, a protobuf DetectRequest, JSON and multipart bodies, label lines, a
-camera profile, the shipped config and a token file.
+camera profile, the shipped config and a token file, and OIP infer requests
+(protobuf with raw tensors, REST JSON, REST JSON + binary data).
 """
 import base64
 import io
@@ -93,3 +94,25 @@ shutil.copy("config/cameras/cornell.toml", C + "camera_profile/cornell.toml")
 import tomllib  # noqa: E402 (the camera API's JSON form of the same profile)
 
 json.dump(tomllib.load(open("config/cameras/cornell.toml", "rb")), open(C + "camera_profile/cornell.json", "w"))
+
+# oip_request: byte 0 = binding (0 gRPC, 1 REST JSON, 3 REST JSON + binary
+# after the u16 JSON length). ModelInferRequest: model_name = 1, inputs = 5
+# (name 1, datatype 2, shape 3 packed), raw_input_contents = 7, parameters = 4.
+packed = lambda xs: b"".join(varint(x) for x in xs)
+tensor = lambda name, dt, shape: field(1, 2, name.encode()) + field(2, 2, dt.encode()) + field(3, 2, packed(shape))
+param_str = lambda k, v: field(1, 2, k.encode()) + field(2, 2, field(3, 2, v.encode()))
+rgb_raw = np.asarray(rgb).tobytes()
+open(C + "oip_request/grpc-raw", "wb").write(
+    b"\x00" + field(1, 2, b"graspd") + field(4, 2, param_str("camera_id", "cornell"))
+    + field(5, 2, tensor("RGB", "UINT8", [1, 6, 8, 3])) + field(5, 2, tensor("DEPTH", "FP32", [1, 6, 8]))
+    + field(7, 2, rgb_raw) + field(7, 2, raw_f32))
+blob = lambda b: struct.pack("<I", len(b)) + b
+open(C + "oip_request/grpc-encoded", "wb").write(
+    b"\x00" + field(5, 2, tensor("RGB_ENCODED", "BYTES", [1])) + field(5, 2, tensor("DEPTH_ENCODED", "BYTES", [1]))
+    + field(7, 2, blob(png)) + field(7, 2, blob(tif)))
+rest = {"inputs": [{"name": "DEPTH", "datatype": "FP32", "shape": [1, 6, 8], "data": [0.7] * 48}],
+        "parameters": {"top_k": 3}, "outputs": [{"name": "GRASPS"}]}
+open(C + "oip_request/rest-json", "wb").write(b"\x01" + json.dumps(rest).encode())
+head = json.dumps({"inputs": [{"name": "RGB_ENCODED", "datatype": "BYTES", "shape": [1],
+                               "parameters": {"binary_data_size": len(png) + 4}}]}).encode()
+open(C + "oip_request/rest-binary", "wb").write(b"\x03" + struct.pack("<H", len(head)) + head + blob(png))

@@ -36,6 +36,7 @@ pub(crate) use http::error_response;
 pub use http::{
     from_json as detect_input_from_json, from_multipart_body as detect_input_from_multipart,
 };
+pub use oip::{oip_frames_from_grpc, oip_frames_from_rest, OipFrame};
 
 /// Where the two front ends accept connections (bind port 0 in tests).
 pub struct Listeners {

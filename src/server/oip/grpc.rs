@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, HashMap};
 use tokio::time::Instant;
 use tonic::{Request, Response, Status};
 
-use super::infer::{infer, InferRequest, Param};
+use super::infer::{self, infer, InferRequest, Param};
 use super::model::{self, TensorSpec};
 use super::tensor::{from_contents, Datatype, Tensor};
 use crate::proto::inference as pb;
@@ -99,6 +99,14 @@ fn request(r: pb::ModelInferRequest) -> Result<InferRequest, ServiceError> {
         protocol: "grpc",
         trace_parent: None,
     })
+}
+
+/// See [`super::oip_frames_from_grpc`].
+pub(super) fn frames(bytes: &[u8], max_batch: usize) -> Result<Vec<super::OipFrame>, ServiceError> {
+    use prost::Message as _;
+    let msg = pb::ModelInferRequest::decode(bytes)
+        .map_err(|e| ServiceError::invalid(format!("malformed ModelInferRequest: {e}")))?;
+    infer::frames(&request(msg)?, max_batch)
 }
 
 fn tensor_metadata(t: &TensorSpec) -> pb::model_metadata_response::TensorMetadata {

@@ -8,10 +8,10 @@ use std::collections::BTreeMap;
 use tokio::time::{Duration, Instant};
 
 use super::model::{self, DEFAULT_OUTPUTS, MAP_OUTPUTS};
-use super::rows::rows;
+use super::rows::{rows, Row};
 use super::tensor::Tensor;
 use crate::server::AppState;
-use crate::service::{DetectInput, DetectOutcome, ServiceError};
+use crate::service::{DetectInput, DetectOutcome, ImageInput, ServiceError};
 
 /// A request or tensor parameter.
 #[derive(Clone, Debug, PartialEq)]
@@ -108,16 +108,16 @@ fn options(p: &BTreeMap<String, Param>) -> Result<Options, ServiceError> {
     Ok(o)
 }
 
-fn requested_outputs(outputs: &Option<Vec<String>>) -> Result<Vec<&str>, ServiceError> {
+fn requested_outputs(outputs: &Option<Vec<String>>) -> Result<Vec<&'static str>, ServiceError> {
     let Some(names) = outputs else {
         return Ok(DEFAULT_OUTPUTS.to_vec());
     };
-    let known: Vec<&str> = DEFAULT_OUTPUTS
+    let known: Vec<&'static str> = DEFAULT_OUTPUTS
         .iter()
         .chain(&MAP_OUTPUTS)
         .copied()
         .collect();
-    let mut out: Vec<&str> = Vec::new();
+    let mut out: Vec<&'static str> = Vec::new();
     for n in names {
         let k = known.iter().find(|k| **k == n).ok_or_else(|| {
             ServiceError::invalid(format!("unknown output {n:?}; the outputs are {known:?}"))
@@ -133,6 +133,36 @@ fn requested_outputs(outputs: &Option<Vec<String>>) -> Result<Vec<&str>, Service
         return Ok(DEFAULT_OUTPUTS.to_vec());
     }
     Ok(out)
+}
+
+/// A request as checked before any of its frames runs.
+struct Checked {
+    opts: Options,
+    outputs: Vec<&'static str>,
+    rows: Vec<Row>,
+}
+
+/// Its parameters, requested outputs and tensors, as the request path checks
+/// them, into one frame per batch row.
+fn check(req: &InferRequest, max_batch: usize) -> Result<Checked, ServiceError> {
+    Ok(Checked {
+        opts: options(&req.parameters)?,
+        outputs: requested_outputs(&req.outputs)?,
+        rows: rows(&req.inputs, max_batch)?,
+    })
+}
+
+/// The frames (RGB, depth) of a request that passes [`check`]: the fuzz
+/// targets' way in, past the transport's parser.
+pub(super) fn frames(
+    req: &InferRequest,
+    max_batch: usize,
+) -> Result<Vec<(Option<ImageInput>, Option<ImageInput>)>, ServiceError> {
+    Ok(check(req, max_batch)?
+        .rows
+        .into_iter()
+        .map(|r| (r.rgb, r.depth))
+        .collect())
 }
 
 /// Runs the request: each row is one [`DetectService::detect`] call, all in
@@ -155,9 +185,11 @@ async fn infer_rows(
     rows_parent: Option<opentelemetry::Context>,
 ) -> Result<InferResponse, ServiceError> {
     let id = model::resolve(state, &req.model_name, &req.model_version)?;
-    let opts = options(&req.parameters)?;
-    let outputs = requested_outputs(&req.outputs)?;
-    let rows = rows(&req.inputs, state.max_batch_size)?;
+    let Checked {
+        opts,
+        outputs,
+        rows,
+    } = check(&req, state.max_batch_size)?;
     let want_maps = outputs.iter().any(|o| MAP_OUTPUTS.contains(o));
     let deadline = match (req.deadline, opts.timeout) {
         (d, Some(t)) => Some(d.map_or(Instant::now() + t, |d| d.min(Instant::now() + t))),

@@ -18,7 +18,7 @@ use serde::Deserialize;
 use serde_json::{json, Map, Value};
 use tokio::time::Instant;
 
-use super::infer::{infer, InferRequest, InferResponse, Param};
+use super::infer::{self, infer, InferRequest, InferResponse, Param};
 use super::model;
 use super::rest_info::{config_json, stats_json, tensor_json};
 use super::tensor::{self, Datatype, Tensor};
@@ -289,6 +289,17 @@ fn parse_infer(
         binary_flags,
         all_binary,
     ))
+}
+
+/// See [`super::oip_frames_from_rest`].
+pub(super) fn frames(
+    body: &[u8],
+    header_len: Option<usize>,
+    max_batch: usize,
+) -> Result<Vec<super::OipFrame>, ServiceError> {
+    let path = parse_path("graspd/infer");
+    let (req, _, _) = parse_infer(&path, header_len, body)?;
+    infer::frames(&req, max_batch)
 }
 
 fn infer_response(out: InferResponse, binary_flags: &[bool], all_binary: bool) -> Response {
