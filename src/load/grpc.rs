@@ -92,7 +92,7 @@ impl GrpcClient {
         let res = tokio::time::timeout(self.timeout, call).await;
         let latency = t0.elapsed();
         match res {
-            Ok(Ok((code, _))) if code == tonic::Code::Ok => Sample {
+            Ok(Ok((tonic::Code::Ok, _))) => Sample {
                 latency,
                 status: "OK".into(),
                 error: None,

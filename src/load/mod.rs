@@ -180,7 +180,8 @@ pub fn parse_duration(s: &str) -> Result<Duration> {
 #[derive(Clone)]
 pub enum Client {
     Grpc(grpc::GrpcClient),
-    Http(http::HttpClient),
+    // Boxed: hyper's pooled client is several times the size of the gRPC side.
+    Http(Box<http::HttpClient>),
 }
 
 impl Client {
@@ -217,7 +218,7 @@ pub async fn run(cfg: &LoadConfig, frame: &Frame) -> Result<Summary> {
     for _ in 0..cfg.connections {
         clients.push(match cfg.target.protocol {
             Protocol::Grpc => Client::Grpc(grpc::GrpcClient::connect(cfg, frame).await?),
-            Protocol::Http => Client::Http(http::HttpClient::new(cfg, frame)?),
+            Protocol::Http => Client::Http(Box::new(http::HttpClient::new(cfg, frame)?)),
         });
     }
     let start = Instant::now();

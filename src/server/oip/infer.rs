@@ -11,7 +11,7 @@ use super::model::{self, DEFAULT_OUTPUTS, MAP_OUTPUTS};
 use super::rows::{rows, Row};
 use super::tensor::Tensor;
 use crate::server::AppState;
-use crate::service::{DetectInput, DetectOutcome, ImageInput, ServiceError};
+use crate::service::{DetectInput, DetectOutcome, ServiceError};
 
 /// A request or tensor parameter.
 #[derive(Clone, Debug, PartialEq)]
@@ -157,7 +157,7 @@ fn check(req: &InferRequest, max_batch: usize) -> Result<Checked, ServiceError> 
 pub(super) fn frames(
     req: &InferRequest,
     max_batch: usize,
-) -> Result<Vec<(Option<ImageInput>, Option<ImageInput>)>, ServiceError> {
+) -> Result<Vec<super::OipFrame>, ServiceError> {
     Ok(check(req, max_batch)?
         .rows
         .into_iter()
