@@ -1,8 +1,9 @@
 //! The front door of both transports: authentication, then admission of unary
 //! detect calls, each decided from the method path and headers alone, before a
-//! body byte is read. An unauthenticated upload costs the server its headers
-//! only, and during a burst a refused request is answered at once instead of
-//! after its own (and everyone else's) upload. The authentication decision
+//! body byte is read. A refused request is answered at once instead of after
+//! its own (and everyone else's) upload; an HTTP/1 upload is then read and
+//! thrown away in the background ([`drain`]), so that its client hears the
+//! refusal, and nothing of it is decoded or kept. The authentication decision
 //! ([`Access`]) rides along as a request extension for the handlers (the rate
 //! limit key, the model details behind `admin`); the admission permit is held
 //! until the handler has answered.
@@ -159,7 +160,37 @@ pub async fn http_front_door(
         }
         Err(e) => {
             door.record("http", route_label(&path), &e.http_status().to_string(), t0);
+            if req.version() < axum::http::Version::HTTP_2 {
+                let limit = door.svc.limits().max_body_bytes;
+                tokio::spawn(drain(req.into_body(), limit));
+            }
             refusal(&e)
+        }
+    }
+}
+
+/// How long a refused HTTP/1 upload is read (and thrown away) at most.
+const DRAIN_FOR: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Reads a refused HTTP/1 request's body to its end and drops it, at most
+/// `limit` bytes and [`DRAIN_FOR`]. The answer is not held for it: it goes
+/// out at once. Closing the connection with the upload still arriving would
+/// reset it (unread data in the socket makes the kernel send RST), and
+/// clients still writing their body then see "broken pipe" or "connection
+/// reset" instead of the 429 or 401 they were sent (k6 did, for 9 of 128
+/// calls in a burst of 1.6 MB frames). HTTP/2 needs none of this: a stream is
+/// reset on its own, the connection lives on.
+async fn drain(body: axum::body::Body, limit: u64) {
+    use http_body_util::BodyExt as _;
+    let mut body = body;
+    let mut read = 0u64;
+    let until = tokio::time::Instant::now() + DRAIN_FOR;
+    while read <= limit {
+        match tokio::time::timeout_at(until, body.frame()).await {
+            Ok(Some(Ok(frame))) => {
+                read += frame.data_ref().map_or(0, |d| d.len() as u64);
+            }
+            _ => return,
         }
     }
 }

@@ -3,7 +3,9 @@
 //! on both transports, before a body byte is read; health and readiness are
 //! never behind it. The uploads that hold the door are requests whose body
 //! never finishes, the case that used to make every rejection in a burst wait
-//! for the whole burst's bytes. Counts and hang guards only; nothing is timed.
+//! for the whole burst's bytes. A refused HTTP/1 upload's connection survives
+//! its client sending the rest of the body. Counts and hang guards only;
+//! nothing is timed.
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -42,6 +44,44 @@ async fn answer_without_body(addr: std::net::SocketAddr) -> String {
     String::from_utf8_lossy(&buf[..n]).to_string()
 }
 
+/// The status line of the next answer on `s`.
+async fn status_line(s: &mut TcpStream) -> String {
+    let mut buf = vec![0u8; 65536];
+    // A guard against a hang, not a timing.
+    let n = tokio::time::timeout(Duration::from_secs(120), s.read(&mut buf))
+        .await
+        .expect("answered")
+        .unwrap();
+    let text = String::from_utf8_lossy(&buf[..n]).to_string();
+    text.lines().next().unwrap_or_default().to_owned()
+}
+
+/// A refused HTTP/1 upload whose client goes on sending its 4 MB body: the
+/// server throws the body away instead of resetting the connection, so every
+/// write succeeds and the same connection answers the next request. Returns
+/// the refusal's status line and the next answer's.
+async fn refused_upload_then_healthz(addr: std::net::SocketAddr) -> (String, String) {
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    s.write_all(
+        b"POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n\
+          Content-Length: 4000000\r\n\r\n",
+    )
+    .await
+    .unwrap();
+    let refusal = status_line(&mut s).await;
+    let chunk = vec![b' '; 100_000];
+    for i in 0..40 {
+        s.write_all(&chunk)
+            .await
+            .unwrap_or_else(|e| panic!("body write {i} after the refusal: {e}"));
+    }
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let next = status_line(&mut s).await;
+    (refusal, next)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_front_door_refuses_from_the_headers_on_both_transports() {
     let Some(shared) = graspd::shared::shared_dir_or_skip("server_front_door") else {
@@ -72,6 +112,9 @@ async fn a_full_front_door_refuses_from_the_headers_on_both_transports() {
         "{head}"
     );
     assert!(head.contains("\"kind\":\"overloaded\""), "{head}");
+    let (refusal, next) = refused_upload_then_healthz(srv.http).await;
+    assert!(refusal.starts_with("HTTP/1.1 429"), "{refusal}");
+    assert!(next.starts_with("HTTP/1.1 200"), "{next}");
 
     assert_eq!(get(srv.http, "/healthz").await.unwrap().status, 200);
     assert_eq!(get(srv.http, "/readyz").await.unwrap().status, 200);
@@ -82,9 +125,10 @@ async fn a_full_front_door_refuses_from_the_headers_on_both_transports() {
         "protocol=\"grpc\",method=\"Detect\",code=\"ResourceExhausted\"",
         "protocol=\"http\",method=\"/v1/detect\",code=\"429\"",
     ] {
+        let refused = if labels.contains("http") { 2.0 } else { 1.0 };
         assert_eq!(
             metric(&text, &format!("{latency}{{{labels}}}")),
-            1.0,
+            refused,
             "{text}"
         );
     }
