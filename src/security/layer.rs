@@ -1,9 +1,10 @@
 //! The front door of both transports: authentication, then admission of unary
 //! detect calls, each decided from the method path and headers alone, before a
 //! body byte is read. A refused request is answered at once instead of after
-//! its own (and everyone else's) upload; an HTTP/1 upload is then read and
-//! thrown away in the background ([`drain`]), so that its client hears the
-//! refusal, and nothing of it is decoded or kept. The authentication decision
+//! its own (and everyone else's) upload; an HTTP/1 upload refused for
+//! overload is then read and thrown away in the background ([`drain`]), so
+//! that its client hears the 429, and nothing of it is decoded or kept. An
+//! unauthenticated upload costs the server its headers only. The authentication decision
 //! ([`Access`]) rides along as a request extension for the handlers (the rate
 //! limit key, the model details behind `admin`); the admission permit is held
 //! until the handler has answered.
@@ -160,7 +161,11 @@ pub async fn http_front_door(
         }
         Err(e) => {
             door.record("http", route_label(&path), &e.http_status().to_string(), t0);
-            if req.version() < axum::http::Version::HTTP_2 {
+            // Only an overload refusal: the client is legitimate and will
+            // retry; an unauthenticated one keeps costing headers only.
+            if matches!(e, ServiceError::Overloaded { .. })
+                && req.version() < axum::http::Version::HTTP_2
+            {
                 let limit = door.svc.limits().max_body_bytes;
                 tokio::spawn(drain(req.into_body(), limit));
             }
@@ -177,7 +182,7 @@ const DRAIN_FOR: std::time::Duration = std::time::Duration::from_secs(10);
 /// out at once. Closing the connection with the upload still arriving would
 /// reset it (unread data in the socket makes the kernel send RST), and
 /// clients still writing their body then see "broken pipe" or "connection
-/// reset" instead of the 429 or 401 they were sent (k6 did, for 9 of 128
+/// reset" instead of the 429 they were sent (k6 did, for 9 of 128
 /// calls in a burst of 1.6 MB frames). HTTP/2 needs none of this: a stream is
 /// reset on its own, the connection lives on.
 async fn drain(body: axum::body::Body, limit: u64) {
