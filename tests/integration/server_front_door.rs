@@ -16,44 +16,47 @@ use common::*;
 
 /// Headers of a 1 MB JSON detect upload, and its first bytes; the rest never comes.
 async fn stalled_upload(addr: std::net::SocketAddr) -> TcpStream {
-    let mut s = TcpStream::connect(addr).await.unwrap();
-    s.write_all(
-        b"POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n\
-          Content-Length: 1000000\r\n\r\n{\"depth\": {\"data\": \"AAAA",
-    )
-    .await
-    .unwrap();
+    let mut s = upload_headers(addr, 1_000_000).await;
+    s.write_all(b"{\"depth\": {\"data\": \"AAAA").await.unwrap();
     s
 }
 
-/// What the server answers to a request whose body is never sent.
-async fn answer_without_body(addr: std::net::SocketAddr) -> String {
+/// A connection that has sent the headers of a JSON detect upload of `len`
+/// bytes and nothing of its body.
+async fn upload_headers(addr: std::net::SocketAddr, len: usize) -> TcpStream {
     let mut s = TcpStream::connect(addr).await.unwrap();
-    s.write_all(
-        b"POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n\
-          Content-Length: 1000000\r\n\r\n",
-    )
-    .await
-    .unwrap();
-    let mut buf = vec![0u8; 4096];
+    let head = format!(
+        "POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n\
+         Content-Length: {len}\r\n\r\n"
+    );
+    s.write_all(head.as_bytes()).await.unwrap();
+    s
+}
+
+/// The next answer on `s` (as much as one read returns).
+async fn answer(s: &mut TcpStream) -> String {
+    let mut buf = vec![0u8; 65536];
     // A guard against a hang (the old behaviour waited for the body), not a timing.
     let n = tokio::time::timeout(Duration::from_secs(120), s.read(&mut buf))
         .await
-        .expect("answered without its body")
+        .expect("answered without the rest of the body")
         .unwrap();
     String::from_utf8_lossy(&buf[..n]).to_string()
 }
 
+/// What the server answers to a request whose body is never sent.
+async fn answer_without_body(addr: std::net::SocketAddr) -> String {
+    answer(&mut upload_headers(addr, 1_000_000).await).await
+}
+
 /// The status line of the next answer on `s`.
 async fn status_line(s: &mut TcpStream) -> String {
-    let mut buf = vec![0u8; 65536];
-    // A guard against a hang, not a timing.
-    let n = tokio::time::timeout(Duration::from_secs(120), s.read(&mut buf))
+    answer(s)
         .await
-        .expect("answered")
-        .unwrap();
-    let text = String::from_utf8_lossy(&buf[..n]).to_string();
-    text.lines().next().unwrap_or_default().to_owned()
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .to_owned()
 }
 
 /// A refused HTTP/1 upload whose client goes on sending its 4 MB body: the
@@ -61,13 +64,7 @@ async fn status_line(s: &mut TcpStream) -> String {
 /// write succeeds and the same connection answers the next request. Returns
 /// the refusal's status line and the next answer's.
 async fn refused_upload_then_healthz(addr: std::net::SocketAddr) -> (String, String) {
-    let mut s = TcpStream::connect(addr).await.unwrap();
-    s.write_all(
-        b"POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n\
-          Content-Length: 4000000\r\n\r\n",
-    )
-    .await
-    .unwrap();
+    let mut s = upload_headers(addr, 4_000_000).await;
     let refusal = status_line(&mut s).await;
     let chunk = vec![b' '; 100_000];
     for i in 0..40 {
