@@ -38,7 +38,8 @@ pub struct GrpcClient {
 }
 
 impl GrpcClient {
-    pub async fn connect(cfg: &LoadConfig, frame: &Frame) -> Result<Self> {
+    /// `body` is [`body`]'s buffer, built once for every connection of a run.
+    pub async fn connect(cfg: &LoadConfig, body: Bytes) -> Result<Self> {
         let base = cfg.target.base_uri();
         let uri: Uri = format!("{base}{DETECT_PATH}")
             .parse()
@@ -58,7 +59,7 @@ impl GrpcClient {
         Ok(GrpcClient {
             conn,
             uri,
-            body: framed(&request(cfg, frame)),
+            body,
             timeout: cfg.timeout,
         })
     }
@@ -125,6 +126,11 @@ fn transport_error(latency: Duration, e: impl std::fmt::Display) -> Sample {
         status: "UNAVAILABLE".into(),
         error: Some(format!("UNAVAILABLE: {e}")),
     }
+}
+
+/// The request every call of a run sends, framed.
+pub fn body(cfg: &LoadConfig, frame: &Frame) -> Bytes {
+    framed(&request(cfg, frame))
 }
 
 /// gRPC's length-prefixed message: no compression, big-endian length.

@@ -27,7 +27,8 @@ pub struct HttpClient {
 }
 
 impl HttpClient {
-    pub fn new(cfg: &LoadConfig, frame: &Frame) -> Result<Self> {
+    /// `body` is [`multipart_body`]'s, built once for every pool of a run.
+    pub fn new(cfg: &LoadConfig, body: Bytes) -> Result<Self> {
         let uri: Uri = format!("{}/v1/detect", cfg.target.base_uri())
             .parse()
             .map_err(|e| Error::invalid(format!("bad HTTP target: {e}")))?;
@@ -38,7 +39,7 @@ impl HttpClient {
         Ok(HttpClient {
             client,
             uri,
-            body: Bytes::from(multipart_body(cfg, frame)),
+            body,
             timeout: cfg.timeout,
         })
     }

@@ -214,11 +214,16 @@ impl Pacer {
 /// refused target never sees a single connection attempt.
 pub async fn run(cfg: &LoadConfig, frame: &Frame) -> Result<Summary> {
     cfg.validate()?;
+    // One request body for every connection: a frame is megabytes.
+    let body = match cfg.target.protocol {
+        Protocol::Grpc => grpc::body(cfg, frame),
+        Protocol::Http => http::multipart_body(cfg, frame).into(),
+    };
     let mut clients = Vec::with_capacity(cfg.connections);
     for _ in 0..cfg.connections {
         clients.push(match cfg.target.protocol {
-            Protocol::Grpc => Client::Grpc(grpc::GrpcClient::connect(cfg, frame).await?),
-            Protocol::Http => Client::Http(Box::new(http::HttpClient::new(cfg, frame)?)),
+            Protocol::Grpc => Client::Grpc(grpc::GrpcClient::connect(cfg, body.clone()).await?),
+            Protocol::Http => Client::Http(Box::new(http::HttpClient::new(cfg, body.clone())?)),
         });
     }
     let start = Instant::now();

@@ -4,8 +4,8 @@
 //! its own (and everyone else's) upload; an HTTP/1 upload refused for
 //! overload is then read and thrown away in the background ([`drain`]), so
 //! that its client hears the 429, and nothing of it is decoded or kept. An
-//! unauthenticated upload costs the server its headers only. The authentication decision
-//! ([`Access`]) rides along as a request extension for the handlers (the rate
+//! unauthenticated upload costs the server its headers only. The
+//! authentication decision ([`Access`]) rides along as a request extension for the handlers (the rate
 //! limit key, the model details behind `admin`); the admission permit is held
 //! until the handler has answered.
 
