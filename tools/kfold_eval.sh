@@ -7,10 +7,13 @@
 # networks on those held-out scenes. One thread per eval; reports go to
 # OUT_DIR/<fold>/eval-*.json.
 #
-#   MODEL=mcfg-net tools/kfold_eval.sh OUT_DIR [SYNTH_DIR]
+#   MODEL=mcfg-net EPOCHS=4 tools/kfold_eval.sh OUT_DIR [SYNTH_DIR]
+#
+# With EPOCHS set, a fold whose log.csv has fewer epochs (still training) is
+# left out, so its reports are not cached from a half-trained checkpoint.
 #
 # The last epoch, not the best: the best epoch is picked on the validation fold
-# itself. Frames of a Cornell or Jacquard validation fold are not "unseen" for
+# itself. "mean" is successes over all folds' frames (pooled). Frames of a Cornell or Jacquard validation fold are not "unseen" for
 # the published networks (trained on random splits of the whole datasets), so
 # agreement is measured on the synthetic scenes only.
 set -euo pipefail
@@ -44,6 +47,10 @@ printf '| split | frames | protocol | per-fold successes (fold 0 first) | mean |
 declare -A folds sums totals
 for run in "$out"/*-*-[0-9]*; do
   [ -f "$run/last.safetensors" ] || continue
+  if [ -n "${EPOCHS:-}" ] && (( $(tail -n +2 "$run/log.csv" | wc -l) < EPOCHS )); then
+    echo "${run##*/}: fewer than $EPOCHS epochs, left out" >&2
+    continue
+  fi
   name=${run##*/}; f=${name##*-}; split=${name%-*}; ds=${split%%-*}; kind=${split#*-}
   student=(--model "$MODEL" --weights "$run/last.safetensors")
   for p in reference deploy; do
