@@ -13,8 +13,8 @@
 # left out, so its reports are not cached from a half-trained checkpoint.
 #
 # The last epoch, not the best: the best epoch is picked on the validation fold
-# itself. "mean" is successes over all folds' frames (pooled). Frames of a Cornell or Jacquard validation fold are not "unseen" for
-# the published networks (trained on random splits of the whole datasets), so
+# itself. "mean" is successes over all folds' frames (pooled). Frames of a
+# Cornell or Jacquard validation fold are not "unseen" for the published networks (trained on random splits of the whole datasets), so
 # agreement is measured on the synthetic scenes only.
 set -euo pipefail
 out=${1:?usage: tools/kfold_eval.sh OUT_DIR [SYNTH_DIR]}
@@ -45,6 +45,10 @@ for p in deploy reference; do
 done
 printf '| split | frames | protocol | per-fold successes (fold 0 first) | mean |\n|---|---|---|---|---|\n'
 declare -A folds sums totals
+add() { # KEY SUCCESSES FRAMES: one fold's count into a table row
+  folds[$1]="${folds[$1]:-} $2/$3"
+  sums[$1]=$(( ${sums[$1]:-0} + $2 )); totals[$1]=$(( ${totals[$1]:-0} + $3 ))
+}
 for run in "$out"/*-*-[0-9]*; do
   [ -f "$run/last.safetensors" ] || continue
   if [ -n "${EPOCHS:-}" ] && (( $(tail -n +2 "$run/log.csv" | wc -l) < EPOCHS )); then
@@ -59,16 +63,12 @@ for run in "$out"/*-*-[0-9]*; do
     evaluate "$run/eval-heldout-$p.json" "${student[@]}" --protocol "$p" "${heldout[@]}"
     for what in val heldout; do
       read -r ok n < <(summary "$run/eval-$what-$p.json")
-      key="$split|$what|$p"
-      folds[$key]="${folds[$key]:-} $ok/$n"
-      sums[$key]=$(( ${sums[$key]:-0} + ok )); totals[$key]=$(( ${totals[$key]:-0} + n ))
+      add "$split|$what|$p" "$ok" "$n"
     done
     for t in grconvnet3 ggcnn2; do
-      key="$split|agree-$t|$p"
       read -r ok n < <("$BIN" agree "$run/eval-heldout-$p.json" "$out/teacher-$t-heldout-$p.json" |
         tail -1 | grep -oE '[0-9]+ */ *[0-9]+' | head -1 | tr -d ' ' | tr / ' ')
-      folds[$key]="${folds[$key]:-} $ok/$n"
-      sums[$key]=$(( ${sums[$key]:-0} + ok )); totals[$key]=$(( ${totals[$key]:-0} + n ))
+      add "$split|agree-$t|$p" "$ok" "$n"
     done
   done
 done
