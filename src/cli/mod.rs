@@ -4,6 +4,7 @@
 
 mod agree;
 mod bench;
+mod bn_stats;
 mod camera;
 mod detect;
 mod eval;
@@ -56,6 +57,9 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Train a network with the paper's recipe (checkpoints, log, plots).
     Train(train::TrainArgs),
+    /// Recompute a network's BatchNorm running statistics over frames as the
+    /// service sees them (precise BN); writes new weights.
+    BnStats(bn_stats::BnStatsArgs),
     /// Write synthetic Cornell-format RGB-D tabletop scenes with ground-truth grasps.
     Synth(synth::SynthArgs),
     /// A new bearer token for security.tokens_file (printed once; only its hash is stored).
@@ -99,6 +103,7 @@ pub fn main() -> ExitCode {
         Command::Load(a) => load::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
+        Command::BnStats(a) => bn_stats::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Token(a) => token::run(a),
         Command::Bench(c) => bench::run(c),

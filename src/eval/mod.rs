@@ -17,9 +17,10 @@ pub use protocol::{Corners64, Protocol};
 
 use crate::data::{jacquard, Dataset, DatasetFormat, GraspRect, Sample};
 use crate::error::Result;
+use crate::model::ModelSpec;
 use crate::pipeline::Detector;
 use crate::postprocess::PixelGrasp;
-use crate::preprocess::{InputGeometry, Preprocessed};
+use crate::preprocess::{preprocess, InputGeometry, Preprocessed};
 
 #[derive(Clone, Debug)]
 pub struct EvalConfig {
@@ -129,22 +130,35 @@ struct Prepared {
     gt: Vec<GraspRect>,
 }
 
-fn prepare(det: &Detector, ds: &Dataset, i: usize, cfg: &EvalConfig) -> Result<Option<Prepared>> {
+/// The network input of sample `i` as `cfg`'s protocol (or view) places it;
+/// `None` for a frame without a usable ground-truth rectangle. Also what
+/// `graspd bn-stats` feeds the network, so its statistics are of the views
+/// that evaluation and the service make.
+pub fn network_input(
+    spec: &ModelSpec,
+    ds: &Dataset,
+    i: usize,
+    cfg: &EvalConfig,
+) -> Result<Option<Preprocessed>> {
+    Ok(prepare(spec, ds, i, cfg)?.map(|p| p.pre))
+}
+
+fn prepare(spec: &ModelSpec, ds: &Dataset, i: usize, cfg: &EvalConfig) -> Result<Option<Prepared>> {
     let sample = ds.load(i)?;
     let gt64 = ground_truth(ds, i, &sample)?;
     if gt64.is_empty() {
         return Ok(None);
     }
-    let size = det.spec().input_size;
+    let size = spec.input_size;
     let wh = sample.frame.size();
     let geometry = match &cfg.view {
         Some(g) => *g,
         None => cfg
             .protocol
-            .geometry(ds.format, &gt64, wh, (size, det.spec().input_multiple()))?,
+            .geometry(ds.format, &gt64, wh, (size, spec.input_multiple()))?,
     };
-    let mut pre = det.preprocess(&sample.frame, &geometry)?;
-    if cfg.protocol.normalises_full_frame(ds.format) && det.spec().modality.uses_depth() {
+    let mut pre = preprocess(&sample.frame, spec.modality, size, &geometry)?;
+    if cfg.protocol.normalises_full_frame(ds.format) && spec.modality.uses_depth() {
         renormalise_full_frame(&mut pre, &sample);
     }
     let gt = cfg
@@ -176,7 +190,7 @@ pub fn evaluate(
     for chunk in indices.chunks(cfg.batch.max(1)) {
         let mut batch = Vec::with_capacity(chunk.len());
         for &i in chunk {
-            match prepare(det, ds, i, cfg)? {
+            match prepare(det.spec(), ds, i, cfg)? {
                 Some(p) => batch.push(p),
                 None => skipped.push(ds.samples[i].id.clone()),
             }

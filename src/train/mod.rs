@@ -17,6 +17,7 @@
 pub mod adam;
 pub mod augment;
 pub mod augment_full;
+pub mod bn_stats;
 pub mod checkpoint;
 pub mod ema;
 pub mod frames;

@@ -9,6 +9,7 @@ mod common;
 mod tiny_dataset;
 
 mod bench_cli;
+mod bn_stats_cli;
 mod cli;
 mod cli_camera;
 mod config;

@@ -1,9 +1,11 @@
 //! BatchNorm2d with PyTorch key names, recorded for `model-info`.
 
-use candle_core::{ModuleT, Result, Tensor, Var};
+use std::cell::RefCell;
+
+use candle_core::{DType, ModuleT, Result, Tensor, Var};
 use candle_nn::{BatchNormConfig, VarBuilder};
 
-use crate::kernels;
+use crate::kernels::{self, BatchStats};
 use crate::model::summary::{self, LayerRecord};
 
 /// `nn.BatchNorm2d` (eps 1e-5, momentum 0.1): keys weight, bias, running_mean, running_var.
@@ -55,6 +57,15 @@ impl BatchNorm2d {
 
 impl ModuleT for BatchNorm2d {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if train && collecting() {
+            COLLECTOR.with(|c| -> Result<()> {
+                let stats = channel_statistics(x)?;
+                if let Some(v) = c.borrow_mut().as_mut() {
+                    v.push((self.name.clone(), stats));
+                }
+                Ok(())
+            })?;
+        }
         let y = match self.inner.weight_and_bias() {
             Some((gamma, beta)) if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) => {
                 self.forward_train_fused(x, gamma, beta)?
@@ -64,6 +75,61 @@ impl ModuleT for BatchNorm2d {
         self.record(x, &y, false);
         Ok(y)
     }
+}
+
+thread_local! {
+    // Set while `collect_batch_statistics` runs a forward on this thread.
+    static COLLECTOR: RefCell<Option<Vec<(String, BatchStats)>>> = const { RefCell::new(None) };
+}
+
+fn collecting() -> bool {
+    COLLECTOR.with(|c| c.borrow().is_some())
+}
+
+/// Runs `forward` (a train-mode forward on this thread) and returns, beside
+/// its result, every BatchNorm2d layer's batch statistics in call order:
+/// name, per-channel mean and biased variance, elements per channel. What
+/// `graspd bn-stats` recomputes the running statistics from.
+pub fn collect_batch_statistics<T>(
+    forward: impl FnOnce() -> Result<T>,
+) -> Result<(T, Vec<(String, BatchStats)>)> {
+    struct Reset;
+    impl Drop for Reset {
+        fn drop(&mut self) {
+            COLLECTOR.with(|c| c.borrow_mut().take());
+        }
+    }
+    if collecting() {
+        return Err(candle_core::Error::Msg(
+            "BatchNorm statistics are already being collected on this thread".into(),
+        ));
+    }
+    COLLECTOR.with(|c| *c.borrow_mut() = Some(Vec::new()));
+    let _reset = Reset;
+    let out = forward()?;
+    let stats = COLLECTOR
+        .with(|c| c.borrow_mut().take())
+        .unwrap_or_default();
+    Ok((out, stats))
+}
+
+/// Per-channel mean and biased variance of `[n, c, h, w]` (or `[n, c]`).
+fn channel_statistics(x: &Tensor) -> Result<BatchStats> {
+    let c = x.dim(1)?;
+    // [c, everything else]: one row per channel.
+    let rows = x
+        .to_dtype(DType::F32)?
+        .transpose(0, 1)?
+        .contiguous()?
+        .reshape((c, ()))?;
+    let count = rows.dim(1)?;
+    let mean = rows.mean_keepdim(1)?;
+    let var = rows.broadcast_sub(&mean)?.sqr()?.mean_keepdim(1)?;
+    Ok(BatchStats {
+        mean: mean.flatten_all()?.to_vec1()?,
+        var: var.flatten_all()?.to_vec1()?,
+        count,
+    })
 }
 
 impl BatchNorm2d {
