@@ -178,7 +178,10 @@ def main():
         errors = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(f"{BASE}/")
-        expect(page.locator("#svc-ready")).to_have_text("ready", timeout=60_000)
+        # The default model's warm-up runs on one thread while the rest of the
+        # suite shares CI's two cores; 60 s was once not enough (2026-12-23).
+        # The page polls readiness itself, so a longer bound only waits.
+        expect(page.locator("#svc-ready")).to_have_text("ready", timeout=300_000)
         expect(page.locator("#model option")).to_have_count(1)
         expect(page.locator("#camera option[value=cornell]")).to_have_count(1)
         ok("viewer loaded: model " + page.locator("#model option").first.text_content())
