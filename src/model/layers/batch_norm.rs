@@ -40,6 +40,9 @@ impl BatchNorm2d {
     /// updated as candle-nn and PyTorch do (momentum 0.1, unbiased variance).
     fn forward_train_fused(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor) -> Result<Tensor> {
         let (y, stats) = kernels::batch_norm_train(x, gamma, beta, self.inner.eps())?;
+        if collecting() {
+            report(&self.name, stats.clone());
+        }
         let m = self.inner.momentum();
         let unbiased = stats.count as f64 / (stats.count as f64 - 1.0);
         let dev = x.device();
@@ -57,20 +60,18 @@ impl BatchNorm2d {
 
 impl ModuleT for BatchNorm2d {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        if train && collecting() {
-            COLLECTOR.with(|c| -> Result<()> {
-                let stats = channel_statistics(x)?;
-                if let Some(v) = c.borrow_mut().as_mut() {
-                    v.push((self.name.clone(), stats));
-                }
-                Ok(())
-            })?;
-        }
         let y = match self.inner.weight_and_bias() {
             Some((gamma, beta)) if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) => {
                 self.forward_train_fused(x, gamma, beta)?
             }
-            _ => self.inner.forward_t(x, train)?,
+            _ => {
+                // The fused kernel reports the statistics it computed; this
+                // path has none to hand, so they are computed only when asked.
+                if train && collecting() {
+                    report(&self.name, channel_statistics(x)?);
+                }
+                self.inner.forward_t(x, train)?
+            }
         };
         self.record(x, &y, false);
         Ok(y)
@@ -84,6 +85,14 @@ thread_local! {
 
 fn collecting() -> bool {
     COLLECTOR.with(|c| c.borrow().is_some())
+}
+
+fn report(layer: &str, stats: BatchStats) {
+    COLLECTOR.with(|c| {
+        if let Some(v) = c.borrow_mut().as_mut() {
+            v.push((layer.to_string(), stats));
+        }
+    });
 }
 
 /// Runs `forward` (a train-mode forward on this thread) and returns, beside
