@@ -75,6 +75,11 @@ pub struct TrainArgs {
     /// Same as --augment none.
     #[arg(long)]
     pub no_augment: bool,
+    /// With --augment full: this share of the draws (0 to 1) is the view that
+    /// `graspd detect` makes of the frame (Cornell's centre crop, Jacquard's
+    /// whole frame resized), unrotated and unscaled, with flip and jitter.
+    #[arg(long, value_name = "SHARE", default_value_t = 0.0)]
+    pub deploy_views: f64,
     /// A distillation teacher as ARCH:WEIGHTS[:WEIGHT][@I,J] (repeatable): its
     /// maps on each augmented training view are soft targets, with WEIGHT
     /// (default 1) against the ground-truth term, on the datasets I,J (0-based
@@ -144,6 +149,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
     } else {
         a.augment.parse()?
     };
+    if !(0.0..=1.0).contains(&a.deploy_views) {
+        return Err(Error::invalid("--deploy-views takes a share from 0 to 1"));
+    }
+    if a.deploy_views > 0.0 && cfg.augment != train::Recipe::Full {
+        return Err(Error::invalid("--deploy-views needs --augment full"));
+    }
+    cfg.deploy_views = a.deploy_views;
     cfg.teachers = a
         .teachers
         .iter()

@@ -99,8 +99,21 @@ impl Recipe {
     /// One sample's draw from the run's random stream. The reference recipe and
     /// none always take the same two numbers, so their stream does not depend
     /// on the datasets (and runs made before the full recipe replay the same).
-    pub fn draw(self, pipeline: Pipeline, rng: &mut crate::rng::Rng, size: usize) -> Draw {
+    ///
+    /// `deploy_views` (full recipe only) is the share of draws that are the
+    /// deployment view ([`FullAug::draw_deploy`]); at 0 no extra number is
+    /// taken, so runs without it replay as before.
+    pub fn draw(
+        self,
+        pipeline: Pipeline,
+        rng: &mut crate::rng::Rng,
+        size: usize,
+        deploy_views: f64,
+    ) -> Draw {
         if self == Recipe::Full {
+            if deploy_views > 0.0 && rng.uniform() < deploy_views {
+                return Draw::Full(FullAug::draw_deploy(rng, size));
+            }
             return Draw::Full(FullAug::draw(rng, size));
         }
         let (q, z) = (rng.below(4) as u8, rng.uniform_in(0.5, 1.0) as f32);
@@ -417,6 +430,7 @@ fn zoom_rgb(img: &RgbImage, f: f32) -> Result<RgbImage> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
 
     /// A depth frame of 1.0 m with one marked pixel (2.0 m) and one rectangle
     /// whose corner sits on that pixel.
@@ -426,6 +440,36 @@ mod tests {
         let mut rgb = vec![10u8; w * h * 3];
         rgb[(mark.1 * w + mark.0) * 3] = 200;
         Frame::new(Some(RgbImage::new(w, h, rgb).unwrap()), Some(d)).unwrap()
+    }
+
+    #[test]
+    fn a_share_of_deployment_views_takes_one_number_more_and_only_when_asked() {
+        let size = 32;
+        // Share 0 replays the draws made before the option existed.
+        let (mut a, mut b) = (Rng::new(3), Rng::new(3));
+        for _ in 0..50 {
+            let d = Recipe::Full.draw(Pipeline::Cornell, &mut a, size, 0.0);
+            assert_eq!(d, Draw::Full(FullAug::draw(&mut b, size)));
+        }
+        let count = |share: f64| {
+            let mut rng = Rng::new(9);
+            (0..1000)
+                .filter(|_| {
+                    matches!(
+                        Recipe::Full.draw(Pipeline::Jacquard, &mut rng, size, share),
+                        Draw::Full(f) if f.frame_centred
+                    )
+                })
+                .count()
+        };
+        assert_eq!(count(0.0), 0);
+        assert_eq!(count(1.0), 1000);
+        let half = count(0.5);
+        assert!((430..570).contains(&half), "{half} of 1000");
+        // The other recipes ignore it.
+        let mut rng = Rng::new(1);
+        let d = Recipe::Reference.draw(Pipeline::Cornell, &mut rng, size, 1.0);
+        assert!(matches!(d, Draw::Reference(_)));
     }
 
     #[test]

@@ -53,6 +53,10 @@ pub struct FullAug {
     pub brightness: f32,
     pub contrast: f32,
     pub gains: [f32; 3],
+    /// The deployment view instead of a placed one: the crop centred on the
+    /// frame's centre (Cornell's centre crop; Jacquard's whole resized frame),
+    /// with no rotation or scale (`draw_deploy`).
+    pub frame_centred: bool,
 }
 
 impl FullAug {
@@ -69,6 +73,7 @@ impl FullAug {
         brightness: 1.0,
         contrast: 1.0,
         gains: [1.0, 1.0, 1.0],
+        frame_centred: false,
     };
 
     pub fn draw(rng: &mut Rng, size: usize) -> FullAug {
@@ -96,6 +101,19 @@ impl FullAug {
             brightness,
             contrast,
             gains,
+            frame_centred: false,
+        }
+    }
+
+    /// A draw of the view `graspd detect` makes of the frame (what users get):
+    /// frame-centred, no rotation or scale; the flip and the depth and colour
+    /// jitter are drawn as in [`FullAug::draw`].
+    pub fn draw_deploy(rng: &mut Rng, size: usize) -> FullAug {
+        FullAug {
+            angle: 0.0,
+            scale: 1.0,
+            frame_centred: true,
+            ..FullAug::draw(rng, size)
         }
     }
 }
@@ -160,6 +178,18 @@ pub fn place_view(
         src_center: [0.0, 0.0],
         out_center: c,
     };
+    if aug.frame_centred {
+        // The deployment centre crop starts at `(n - size) / 2` (integer
+        // division), so its centre pixel lies there plus (size - 1) / 2: whole
+        // source pixels, and the warp copies them exactly. (A frame smaller than
+        // the view is centred; reflection fills the rest.)
+        let centre = |n: usize| match n.checked_sub(size) {
+            Some(d) => (d / 2) as f32 + (size as f32 - 1.0) / 2.0,
+            None => (n as f32 - 1.0) / 2.0,
+        };
+        t.src_center = [centre(frame_size.0), centre(frame_size.1)];
+        return t;
+    }
     let hi = size as f32 - 1.0;
     let range = |pts: &[[f32; 2]], axis: usize| -> (f32, f32) {
         // o = c + q - T must lie in [0, hi]: T in [c + max q - hi, c + min q].

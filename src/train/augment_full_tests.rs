@@ -214,3 +214,77 @@ fn jitter_keeps_holes_punches_new_ones_and_moves_depth() {
     assert!(a.data.iter().zip(&b.data).all(|(x, y)| *x == 0.0 || x == y));
     assert_eq!(f.rgb, before.rgb);
 }
+
+/// A `w` x `h` frame whose every pixel differs (depth and colour), so a view
+/// shifted by any fraction of a pixel shows.
+fn ramp(w: usize, h: usize) -> Frame {
+    let mut d = Map2::filled(h, w, 0.0);
+    let mut rgb = vec![0u8; w * h * 3];
+    for y in 0..h {
+        for x in 0..w {
+            d.set(y, x, 0.5 + 0.001 * (x + 7 * y) as f32);
+            rgb[(y * w + x) * 3..][..3].copy_from_slice(&[x as u8, y as u8, (x ^ y) as u8]);
+        }
+    }
+    Frame::new(Some(RgbImage::new(w, h, rgb).unwrap()), Some(d)).unwrap()
+}
+
+#[test]
+fn the_deployment_view_is_the_centre_crop_pixel_for_pixel() {
+    let deploy = FullAug {
+        frame_centred: true,
+        ..FullAug::IDENTITY
+    };
+    // Even and odd margins: the crop starts at (n - S) / 2, integer division,
+    // as the serving centre crop does; the grasps do not move it.
+    for (w, h) in [(120, 100), (121, 101), (S, S)] {
+        let frame = ramp(w, h);
+        let far = GraspRect::new([[1.0, 1.0], [9.0, 1.0], [9.0, 5.0], [1.0, 5.0]]);
+        let t = place_view(&deploy, 1.0, (w, h), &[far], S);
+        let (left, top) = ((w - S) / 2, (h - S) / 2);
+        let view = warp(&frame, &t, S).unwrap();
+        let (vd, fd) = (view.depth.as_ref().unwrap(), frame.depth.as_ref().unwrap());
+        let (vc, fc) = (view.rgb.as_ref().unwrap(), frame.rgb.as_ref().unwrap());
+        for y in 0..S {
+            for x in 0..S {
+                assert_eq!(
+                    vd.get(y, x),
+                    fd.get(y + top, x + left),
+                    "{w}x{h} ({x}, {y})"
+                );
+                assert_eq!(vc.pixel(y, x), fc.pixel(y + top, x + left));
+            }
+        }
+        // Rectangles shift with the crop, even out of it (the targets clip them).
+        let r = t.rect(&far).corners[0];
+        assert_eq!(r, [1.0 - left as f32, 1.0 - top as f32], "{w}x{h}");
+    }
+}
+
+#[test]
+fn a_deployment_draw_keeps_flip_and_jitter_but_not_rotation_or_scale() {
+    let mut rng = Rng::new(11);
+    let draws: Vec<FullAug> = (0..200)
+        .map(|_| FullAug::draw_deploy(&mut rng, S))
+        .collect();
+    assert!(draws
+        .iter()
+        .all(|a| a.frame_centred && a.angle == 0.0 && a.scale == 1.0));
+    let flips = draws.iter().filter(|a| a.flip).count();
+    assert!((60..140).contains(&flips), "{flips} of 200 flipped");
+    assert!(draws
+        .iter()
+        .any(|a| a.depth_sigma > 0.0 && a.brightness != 1.0));
+    // A flipped deployment view mirrors the centre crop about its middle column.
+    let flipped = FullAug {
+        flip: true,
+        ..draws[0]
+    };
+    let t = place_view(&flipped, 1.0, (120, 100), &[], S);
+    let (left, top) = (28.0, 18.0);
+    let p = t.forward([left, top]);
+    assert!(
+        (p[0] - (S as f32 - 1.0)).abs() < 1e-4 && p[1].abs() < 1e-4,
+        "{p:?}"
+    );
+}

@@ -137,6 +137,9 @@ pub struct TrainConfig {
     pub split: SplitKind,
     /// The augmentation of training frames.
     pub augment: Recipe,
+    /// Share of the full recipe's draws that are the deployment view (the
+    /// frame-centred crop or whole resized frame users' requests get), in [0, 1].
+    pub deploy_views: f64,
     /// Distillation teachers (soft targets on every training view).
     pub teachers: Vec<teacher::TeacherArg>,
     /// Indices (in dataset order) of the datasets the teachers teach on;
@@ -177,6 +180,7 @@ impl TrainConfig {
                 seed: crate::data::split::DEFAULT_SEED,
             },
             augment: Recipe::Full,
+            deploy_views: 0.0,
             teachers: Vec::new(),
             distill_on: None,
             micro_batch: None,

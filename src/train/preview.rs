@@ -39,7 +39,9 @@ pub fn write_preview(
         let src = &sources[i % sources.len()];
         let index = rng.below(src.len());
         let raw = src.load(index)?;
-        let draw = cfg.augment.draw(src.pipeline(), &mut rng, size);
+        let draw = cfg
+            .augment
+            .draw(src.pipeline(), &mut rng, size, cfg.deploy_views);
         let p = prepare(&raw.frame, &raw.rects, src.pipeline(), spec, draw)?;
         let rects: Vec<DrawnGrasp> = p
             .rects

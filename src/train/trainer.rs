@@ -150,9 +150,9 @@ pub fn train(
         // The reference recipe and none print as the boolean they were
         // before the full recipe existed, so those runs still resume.
         match cfg.augment {
-            Recipe::Reference => "true",
-            Recipe::None => "false",
-            Recipe::Full => "full",
+            Recipe::Reference => "true".to_string(),
+            Recipe::None => "false".to_string(),
+            Recipe::Full => recipe_name(cfg),
         },
         cfg.limit,
         cfg.max_steps,
@@ -273,9 +273,12 @@ fn run_epochs(
         let plan: Vec<Item> = order
             .iter()
             .map(|&(source, index)| {
-                let aug = cfg
-                    .augment
-                    .draw(sources[source].pipeline(), rng, spec.input_size);
+                let aug = cfg.augment.draw(
+                    sources[source].pipeline(),
+                    rng,
+                    spec.input_size,
+                    cfg.deploy_views,
+                );
                 Item { source, index, aug }
             })
             .collect();
@@ -364,13 +367,20 @@ fn run_epochs(
             base_lr: cfg.schedule.base_lr,
             schedule: cfg.schedule.difference(),
             seed: cfg.seed,
-            augment: cfg.augment.to_string(),
+            augment: recipe_name(cfg),
             teachers: teachers.iter().map(|t| t.describe.clone()).collect(),
             distill_on: match (&cfg.distill_on, teachers.is_empty()) {
                 (Some(on), false) => on.iter().map(|&i| data[i].clone()).collect(),
                 _ => Vec::new(),
             },
             input_geometry: match cfg.augment {
+                Recipe::Full if cfg.deploy_views > 0.0 => format!(
+                    "cornell: crop of the input size placed anywhere that keeps the grasps, \
+                     rotated, scaled and flipped; jacquard: whole frame resized, then the same; \
+                     a share {} of the views is the deployment view (cornell: centre crop; \
+                     jacquard: whole frame resized), only flipped",
+                    cfg.deploy_views
+                ),
                 Recipe::Full => "cornell: crop of the input size placed anywhere that keeps the \
                                  grasps, rotated, scaled and flipped; jacquard: whole frame \
                                  resized, then the same"
@@ -542,4 +552,13 @@ fn validate(
 fn matches_any(g: &PixelGrasp, gts: &[GraspRect]) -> bool {
     let pred = GraspRect::from_center(g.center_x, g.center_y, g.angle_rad, g.opening_px, g.jaw_px);
     crate::eval::match_grasps(&[pred], gts, 1).success
+}
+
+/// The recipe as the card and the resume fingerprint name it; a share of
+/// deployment views is named only when there is one, so earlier runs resume.
+fn recipe_name(cfg: &TrainConfig) -> String {
+    match cfg.deploy_views {
+        p if p > 0.0 && cfg.augment == Recipe::Full => format!("full, deploy views {p}"),
+        _ => cfg.augment.to_string(),
+    }
 }

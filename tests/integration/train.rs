@@ -374,6 +374,39 @@ fn cli_train_end_to_end() {
         card.training_data
     );
 
+    // A share of deployment views is part of the run: the card names it, and
+    // resuming without it would be another run.
+    let deploy = common::temp_dir("train", "cli-deploy-views");
+    let o = run(
+        &["--out", deploy.to_str().unwrap(), "--deploy-views", "0.5"],
+        "1",
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let card = std::fs::read_to_string(deploy.join("last.card.toml")).unwrap();
+    assert!(
+        card.contains("augment = \"full, deploy views 0.5\"")
+            && card.contains("a share 0.5 of the views is the deployment view"),
+        "{card}"
+    );
+    let o = run(&["--resume", deploy.to_str().unwrap()], "2");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("different run"), "{err}");
+    for (extra, why) in [
+        (&["--deploy-views", "1.5"][..], "a share from 0 to 1"),
+        (
+            &["--deploy-views", "0.5", "--augment", "reference"][..],
+            "needs --augment full",
+        ),
+    ] {
+        let mut a = vec!["--out", deploy.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        let o = run(&a, "1");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(why), "{err}");
+    }
+
     // Bad input is a clear error with exit code 2, not a panic.
     let o = run(
         &[
