@@ -23,7 +23,7 @@ use crate::model::weights::save_varmap;
 use crate::model::weights::WeightsSource;
 use crate::preprocess::{to_batch_tensor, Preprocessed};
 use crate::rng::Rng;
-use crate::train::bn_stats::PopulationStats;
+use crate::train::bn_stats::{Estimate, PopulationStats};
 use crate::train::split_dataset;
 
 #[derive(Args, Debug)]
@@ -51,6 +51,11 @@ pub struct BnStatsArgs {
     /// Frames per forward (the datasets are shuffled together first).
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
+    /// Which statistics: population (over every frame's activations) or
+    /// batch-average (the mean of each batch's own mean and unbiased
+    /// variance, as train mode normalises; give --batch the training batch).
+    #[arg(long, default_value = "population")]
+    pub statistics: String,
     /// Seed of the order in which frames are mixed into batches.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -60,6 +65,8 @@ pub struct BnStatsArgs {
 }
 
 pub fn run(a: BnStatsArgs) -> Result<()> {
+    // Flags first: a misspelt flag is reported before any file is read.
+    let estimate: Estimate = a.statistics.parse()?;
     let mut card = a.model.resolve()?;
     let weights = match a.model.weights_source()? {
         WeightsSource::File(w) => w,
@@ -137,13 +144,14 @@ pub fn run(a: BnStatsArgs) -> Result<()> {
     if stats.frames() == 0 {
         return Err(Error::invalid("no frame to take statistics from"));
     }
-    let layers = stats.apply(&varmap)?;
+    let layers = stats.apply(&varmap, estimate)?;
     let shift = mean_shift(&before, &running_statistics(&varmap));
 
     save_varmap(&varmap, &a.out)?;
     let what = format!(
-        "BatchNorm running statistics recomputed by graspd bn-stats over {} frames \
-         ({} protocol views; {}; split {}{}), from {}",
+        "BatchNorm running statistics ({estimate}, batches of {}) recomputed by graspd \
+         bn-stats over {} frames ({} protocol views; {}; split {}{}), from {}",
+        a.batch,
         stats.frames(),
         protocol,
         a.datasets.join(", "),

@@ -12,10 +12,15 @@
 //! 'Batch' in BatchNorm", 2021), also the last step of stochastic weight
 //! averaging. Only those buffers change; no weight is trained.
 //!
-//! Population statistics, not an average of batch variances: the mean is the
-//! mean over every element that reached the layer, the variance is
-//! `E[x^2] - E[x]^2` over those elements (stored unbiased, as PyTorch does),
-//! accumulated in f64.
+//! Two estimates ([`Estimate`]), accumulated in f64:
+//! - population (the default): the mean over every element that reached the
+//!   layer, the variance `E[x^2] - E[x]^2` over those elements (stored
+//!   unbiased, as PyTorch does);
+//! - batch average: the mean of the batches' means and of their unbiased
+//!   variances, what momentum averaging tends to as its momentum goes to 0.
+//!   It leaves out the spread between batch means that the population variance
+//!   holds. In train mode each batch is normalised by its own variance, so at
+//!   small batches the network learned on the smaller figure.
 
 use std::collections::BTreeMap;
 
@@ -26,6 +31,35 @@ use crate::error::{Error, Result};
 use crate::kernels::BatchStats;
 use crate::model::layers::collect_batch_statistics;
 use crate::model::GraspNet;
+
+/// Which statistics [`PopulationStats::finish`] gives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Estimate {
+    Population,
+    BatchAverage,
+}
+
+impl std::str::FromStr for Estimate {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Estimate> {
+        match s {
+            "population" => Ok(Estimate::Population),
+            "batch-average" => Ok(Estimate::BatchAverage),
+            other => Err(Error::invalid(format!(
+                "unknown statistics '{other}' (population, batch-average)"
+            ))),
+        }
+    }
+}
+
+impl std::fmt::Display for Estimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Estimate::Population => "population",
+            Estimate::BatchAverage => "batch-average",
+        })
+    }
+}
 
 /// Sums over the batches seen so far, per layer.
 #[derive(Default)]
@@ -38,6 +72,10 @@ struct LayerSums {
     count: f64,
     sum: Vec<f64>,
     sum_sq: Vec<f64>,
+    batches: f64,
+    /// Sums over batches of each batch's mean and unbiased variance.
+    batch_mean_sum: Vec<f64>,
+    batch_var_sum: Vec<f64>,
 }
 
 impl PopulationStats {
@@ -66,6 +104,9 @@ impl PopulationStats {
                 count: 0.0,
                 sum: vec![0.0; c],
                 sum_sq: vec![0.0; c],
+                batches: 0.0,
+                batch_mean_sum: vec![0.0; c],
+                batch_var_sum: vec![0.0; c],
             });
         if sums.sum.len() != c || s.var.len() != c {
             return Err(Error::invalid(format!(
@@ -74,6 +115,17 @@ impl PopulationStats {
             )));
         }
         let n = s.count as f64;
+        let unbiased = if n > 1.0 { n / (n - 1.0) } else { 1.0 };
+        for ((bm, bv), (&m, &v)) in sums
+            .batch_mean_sum
+            .iter_mut()
+            .zip(sums.batch_var_sum.iter_mut())
+            .zip(s.mean.iter().zip(&s.var))
+        {
+            *bm += m as f64;
+            *bv += v as f64 * unbiased;
+        }
+        sums.batches += 1.0;
         for ((acc, acc_sq), (&m, &v)) in sums
             .sum
             .iter_mut()
@@ -94,10 +146,17 @@ impl PopulationStats {
     }
 
     /// Per layer: (running_mean, unbiased running_var).
-    pub fn finish(&self) -> BTreeMap<String, (Vec<f32>, Vec<f32>)> {
+    pub fn finish(&self, estimate: Estimate) -> BTreeMap<String, (Vec<f32>, Vec<f32>)> {
         self.layers
             .iter()
             .map(|(name, s)| {
+                if estimate == Estimate::BatchAverage {
+                    let avg = |v: &[f64]| v.iter().map(|x| (x / s.batches) as f32).collect();
+                    return (
+                        name.clone(),
+                        (avg(&s.batch_mean_sum), avg(&s.batch_var_sum)),
+                    );
+                }
                 let mean: Vec<f64> = s.sum.iter().map(|v| v / s.count).collect();
                 let unbiased = if s.count > 1.0 {
                     s.count / (s.count - 1.0)
@@ -121,8 +180,8 @@ impl PopulationStats {
     /// Writes the recomputed statistics into `varmap` (`<layer>.running_mean`,
     /// `<layer>.running_var`). Every BatchNorm layer of the map must have been
     /// seen, so no layer keeps its old statistics unnoticed.
-    pub fn apply(&self, varmap: &VarMap) -> Result<usize> {
-        let finished = self.finish();
+    pub fn apply(&self, varmap: &VarMap, estimate: Estimate) -> Result<usize> {
+        let finished = self.finish(estimate);
         let data = varmap.data().lock().unwrap();
         let layers: Vec<&str> = data
             .keys()
@@ -203,7 +262,7 @@ mod tests {
         stats.observe(&net, &a).unwrap();
         stats.observe(&net, &b).unwrap();
         assert_eq!(stats.frames(), 3);
-        stats.apply(&varmap).unwrap();
+        stats.apply(&varmap, Estimate::Population).unwrap();
 
         let all = Tensor::cat(&[&a, &b], 0).unwrap();
         for ch in 0..2 {
@@ -235,6 +294,41 @@ mod tests {
     }
 
     #[test]
+    fn batch_average_statistics_are_the_mean_of_each_batchs_own() {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let net = norm(&varmap);
+        // Channel 0 of batch a holds 0..8, of batch b 40..48 (each 2 frames of
+        // 2 x 2); channel 1 is twice channel 0.
+        let batch = |start: f32| {
+            let c0 = Tensor::arange(start, start + 8.0, &dev)
+                .unwrap()
+                .reshape((2, 1, 2, 2))
+                .unwrap();
+            Tensor::cat(&[&c0, &(&c0 * 2.0).unwrap()], 1).unwrap()
+        };
+        let mut stats = PopulationStats::default();
+        stats.observe(&net, &batch(0.0)).unwrap();
+        stats.observe(&net, &batch(40.0)).unwrap();
+        stats.apply(&varmap, Estimate::BatchAverage).unwrap();
+        // Each batch: 8 consecutive integers, unbiased variance 6; their
+        // means 3.5 and 43.5. The population variance would be about 406.
+        let got_mean: Vec<f32> = net.0.inner().running_mean().to_vec1().unwrap();
+        let got_var: Vec<f32> = net.0.inner().running_var().to_vec1().unwrap();
+        for (ch, k) in [(0, 1.0), (1, 2.0)] {
+            assert!((got_mean[ch] - 23.5 * k).abs() < 1e-4, "{got_mean:?}");
+            assert!((got_var[ch] - 6.0 * k * k).abs() < 1e-3, "{got_var:?}");
+        }
+        let pop = stats.finish(Estimate::Population);
+        assert!(pop["bn"].1[0] > 400.0, "{:?}", pop["bn"]);
+        assert_eq!(
+            "batch-average".parse::<Estimate>().unwrap(),
+            Estimate::BatchAverage
+        );
+        assert!("median".parse::<Estimate>().is_err());
+    }
+
+    #[test]
     fn a_network_without_batch_norm_is_refused() {
         struct Plain;
         impl GraspNet for Plain {
@@ -261,7 +355,7 @@ mod tests {
         let x = Tensor::ones((2, 2, 2, 2), DType::F32, &Device::Cpu).unwrap();
         let mut stats = PopulationStats::default();
         stats.observe(&_seen, &x).unwrap();
-        let err = stats.apply(&varmap).unwrap_err();
+        let err = stats.apply(&varmap, Estimate::Population).unwrap_err();
         assert!(err.to_string().contains("other saw no frame"), "{err}");
     }
 }

@@ -27,7 +27,10 @@ fn recompute(w: &Path, datasets: &[&str], extra: &[&str], out: &Path) -> Output 
     for d in datasets {
         args.extend(["--dataset", d]);
     }
-    args.extend(["--limit", "3", "--out", s(out)]);
+    if !extra.contains(&"--limit") {
+        args.extend(["--limit", "3"]);
+    }
+    args.extend(["--out", s(out)]);
     args.extend(extra);
     graspd(&args)
 }
@@ -140,6 +143,52 @@ fn only_running_statistics_change_and_the_result_evaluates() {
             );
         }
     }
+
+    // The batch-average estimate over two equal batches (four Cornell frames,
+    // batch 2): bn1 sees the same activations however they are batched, so
+    // its mean is the population mean and its variance at most the
+    // population variance (it leaves out the spread between batch means).
+    let avg = root.join("average.safetensors");
+    let run = recompute(
+        &w,
+        &[&c],
+        &[
+            "--batch",
+            "2",
+            "--limit",
+            "4",
+            "--statistics",
+            "batch-average",
+        ],
+        &avg,
+    );
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let pop = root.join("population.safetensors");
+    let run = recompute(&w, &[&c], &["--batch", "2", "--limit", "4"], &pop);
+    assert!(run.status.success());
+    let (avg_w, pop_w) = (load(&avg), load(&pop));
+    for (x, y) in values(&avg_w["bn1.running_mean"])
+        .iter()
+        .zip(values(&pop_w["bn1.running_mean"]))
+    {
+        assert!((x - y).abs() <= 1e-4 * (1.0 + x.abs()), "mean {x} vs {y}");
+    }
+    for (x, y) in values(&avg_w["bn1.running_var"])
+        .iter()
+        .zip(values(&pop_w["bn1.running_var"]))
+    {
+        assert!(*x >= 0.0 && *x <= y * (1.0 + 1e-4), "var {x} vs {y}");
+    }
+    let card = ModelCard::load_toml(&card_path(&avg)).unwrap();
+    assert!(
+        card.source.contains("(batch-average, batches of 2)"),
+        "{}",
+        card.source
+    );
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -163,6 +212,20 @@ fn misuse_fails_with_one_line() {
                 s(&out),
             ],
             "not found",
+        ),
+        (
+            vec![
+                "bn-stats",
+                "--weights",
+                s(&out),
+                "--dataset",
+                &c,
+                "--statistics",
+                "median",
+                "--out",
+                s(&out),
+            ],
+            "unknown statistics",
         ),
     ] {
         let run = graspd(&args);
