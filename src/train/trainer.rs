@@ -373,22 +373,7 @@ fn run_epochs(
                 (Some(on), false) => on.iter().map(|&i| data[i].clone()).collect(),
                 _ => Vec::new(),
             },
-            input_geometry: match cfg.augment {
-                Recipe::Full if cfg.deploy_views > 0.0 => format!(
-                    "cornell: crop of the input size placed anywhere that keeps the grasps, \
-                     rotated, scaled and flipped; jacquard: whole frame resized, then the same; \
-                     a share {} of the views is the deployment view (cornell: centre crop; \
-                     jacquard: whole frame resized), only flipped",
-                    cfg.deploy_views
-                ),
-                Recipe::Full => "cornell: crop of the input size placed anywhere that keeps the \
-                                 grasps, rotated, scaled and flipped; jacquard: whole frame \
-                                 resized, then the same"
-                    .into(),
-                _ => "cornell: crop of the input size around the grasps; jacquard: whole frame \
-                      resized"
-                    .into(),
-            },
+            input_geometry: input_geometry(cfg),
             init: init.clone(),
             averaged: None,
             val_accuracy,
@@ -560,5 +545,24 @@ fn recipe_name(cfg: &TrainConfig) -> String {
     match cfg.deploy_views {
         p if p > 0.0 && cfg.augment == Recipe::Full => format!("full, deploy views {p}"),
         _ => cfg.augment.to_string(),
+    }
+}
+
+/// What the card says the network was shown.
+fn input_geometry(cfg: &TrainConfig) -> String {
+    if cfg.augment != Recipe::Full {
+        return "cornell: crop of the input size around the grasps; jacquard: whole frame resized"
+            .into();
+    }
+    let placed = "cornell: crop of the input size placed anywhere that keeps the grasps, \
+                  rotated, scaled and flipped; jacquard: whole frame resized, then the same";
+    if cfg.deploy_views > 0.0 {
+        format!(
+            "{placed}; a share {} of the views is the deployment view (cornell: centre crop; \
+             jacquard: whole frame resized), only flipped",
+            cfg.deploy_views
+        )
+    } else {
+        placed.into()
     }
 }
