@@ -10,13 +10,20 @@
 //! `x̂ = (x - μ) / σ`, `y = γ x̂ + β`;
 //! `dβ = Σ dy`, `dγ = Σ dy x̂`, `dx = γ/σ (dy - dβ/M - x̂ dγ/M)` with `M = N H W`,
 //! `σ = sqrt(var + eps)` and `var` the biased batch variance (as PyTorch).
+//!
+//! The activation that follows (ReLU, GELU) can run inside the same op: the
+//! forward writes `act(y)` and the backward takes `dy = d(act(y)) act'(y)`,
+//! recomputing `y` from `x` in the passes it makes anyway. Unfused, the
+//! activation is one more autograd node: a pass forward, a pass back, and
+//! candle's gradient bookkeeping (a zeroed tensor and an add per node).
 
 use std::sync::{Arc, Mutex};
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::eltwise::contiguous_slice as slice;
+use super::eltwise::{contiguous_slice as slice, gelu1, Act};
+use super::reduce::{self, act_grad};
 
 /// Per-channel statistics of one batch: mean and biased variance.
 #[derive(Clone, Debug)]
@@ -27,17 +34,19 @@ pub struct BatchStats {
     pub count: usize,
 }
 
-/// `(y, stats)` of train-mode BatchNorm2d on a CPU f32 `x` `[n, c, h, w]`
-/// with `gamma` and `beta` `[c]`; autograd reaches all three.
+/// `(act(y), stats)` of train-mode BatchNorm2d `y` on a CPU f32 `x`
+/// `[n, c, h, w]` with `gamma` and `beta` `[c]`; autograd reaches all three.
 pub fn batch_norm_train(
     x: &Tensor,
     gamma: &Tensor,
     beta: &Tensor,
     eps: f64,
+    act: Act,
 ) -> Result<(Tensor, BatchStats)> {
     let stats = Arc::new(Mutex::new(None));
     let op = BatchNormTrain {
         eps,
+        act,
         stats: stats.clone(),
     };
     let y = x
@@ -53,6 +62,8 @@ pub fn batch_norm_train(
 
 struct BatchNormTrain {
     eps: f64,
+    /// Applied to the normalised output (see the module text).
+    act: Act,
     /// Written by the forward pass, read by the backward pass and the caller.
     stats: Arc<Mutex<Option<BatchStats>>>,
 }
@@ -71,45 +82,73 @@ fn channel_stats(x: &[f32], n: usize, c: usize, plane: usize) -> BatchStats {
         .into_par_iter()
         .map(|ci| {
             let rows = || (0..n).map(move |ni| &x[(ni * c + ci) * plane..][..plane]);
-            let sum: f64 = rows()
-                .map(|r| r.iter().map(|&v| v as f64).sum::<f64>())
-                .sum();
+            let sum: f64 = rows().map(reduce::sum).sum();
             let mean = sum / count as f64;
-            let sq: f64 = rows()
-                .map(|r| r.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>())
-                .sum();
+            let sq: f64 = rows().map(|r| reduce::sum_sq_dev(r, mean)).sum();
             (mean as f32, (sq / count as f64) as f32)
         })
         .unzip();
     BatchStats { mean, var, count }
 }
 
-/// `out[plane of channel ci] = a[ci] * p + b[ci] * q + k[ci]` over every plane, in parallel.
-fn per_plane_affine(
-    out: &mut [f32],
-    p: &[f32],
-    q: Option<&[f32]>,
-    c: usize,
-    plane: usize,
-    coef: &[(f32, f32, f32)],
-) {
-    out.par_chunks_mut(plane).enumerate().for_each(|(i, dst)| {
-        let (a, b, k) = coef[i % c];
-        let src = &p[i * plane..][..plane];
-        match q {
-            Some(q) => {
-                let q = &q[i * plane..][..plane];
-                for ((d, &pv), &qv) in dst.iter_mut().zip(src).zip(q) {
-                    *d = a * pv + b * qv + k;
-                }
-            }
-            None => {
-                for (d, &pv) in dst.iter_mut().zip(src) {
-                    *d = a * pv + k;
-                }
-            }
+multiversion! {
+    /// `dst = act(a x + k)`: the forward's output pass over one plane.
+    fn affine_act(dst: &mut [f32], x: &[f32], a: f32, k: f32, act: Act) {
+        let it = dst.iter_mut().zip(x);
+        match act {
+            Act::None => it.for_each(|(d, &v)| *d = a * v + k),
+            Act::Relu => it.for_each(|(d, &v)| *d = (a * v + k).max(0.0)),
+            Act::Gelu => it.for_each(|(d, &v)| *d = gelu1(a * v + k)),
         }
-    });
+    }
+}
+
+/// `dx = a dy act'(scale x + shift) + b x + k` over one plane, one activation.
+#[inline(always)]
+fn grad_input_with(dst: &mut [f32], g: &[f32], x: &[f32], coef: &Coef, act: Act) {
+    let Coef {
+        a,
+        b,
+        k,
+        scale,
+        shift,
+    } = *coef;
+    for ((d, &gv), &xv) in dst.iter_mut().zip(g).zip(x) {
+        *d = a * (gv * act_grad(act, scale * xv + shift)) + b * xv + k;
+    }
+}
+
+multiversion! {
+    /// [`grad_input_with`], the activation matched once per plane.
+    fn grad_input_plane(dst: &mut [f32], g: &[f32], x: &[f32], coef: &Coef, act: Act) {
+        match act {
+            Act::None => grad_input_with(dst, g, x, coef, Act::None),
+            Act::Relu => grad_input_with(dst, g, x, coef, Act::Relu),
+            Act::Gelu => grad_input_with(dst, g, x, coef, Act::Gelu),
+        }
+    }
+}
+
+/// Per-channel terms of the backward pass: `dx = a d + b x + k` with
+/// `d = dy act'(scale x + shift)`.
+#[derive(Clone, Copy, Debug)]
+struct Coef {
+    a: f32,
+    b: f32,
+    k: f32,
+    /// The forward's affine (`y = scale x + shift`), to recompute `act'(y)`.
+    scale: f32,
+    shift: f32,
+}
+
+/// The forward's affine `y = scale x + shift` per channel.
+fn forward_affine(gamma: &[f32], beta: &[f32], stats: &BatchStats, eps: f64) -> Vec<(f32, f32)> {
+    (0..gamma.len())
+        .map(|ci| {
+            let scale = gamma[ci] * inv_std(stats.var[ci], eps);
+            (scale, beta[ci] - stats.mean[ci] * scale)
+        })
+        .collect()
 }
 
 fn inv_std(var: f32, eps: f64) -> f32 {
@@ -142,14 +181,13 @@ impl CustomOp3 for BatchNormTrain {
             candle_core::bail!("batch norm: training needs more than one value per channel")
         }
         let stats = channel_stats(x, n, c, plane);
-        let coef: Vec<(f32, f32, f32)> = (0..c)
-            .map(|ci| {
-                let scale = gamma[ci] * inv_std(stats.var[ci], self.eps);
-                (scale, 0.0, beta[ci] - stats.mean[ci] * scale)
-            })
-            .collect();
+        let affine = forward_affine(gamma, beta, &stats, self.eps);
         let mut y = vec![0f32; x.len()];
-        per_plane_affine(&mut y, x, None, c, plane, &coef);
+        let act = self.act;
+        y.par_chunks_mut(plane).enumerate().for_each(|(i, dst)| {
+            let (a, k) = affine[i % c];
+            affine_act(dst, &x[i * plane..][..plane], a, k, act);
+        });
         *self.stats.lock().expect("batch-norm statistics lock") = Some(stats);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
@@ -157,7 +195,7 @@ impl CustomOp3 for BatchNormTrain {
         &self,
         x: &Tensor,
         gamma: &Tensor,
-        _beta: &Tensor,
+        beta: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
@@ -169,35 +207,54 @@ impl CustomOp3 for BatchNormTrain {
             .ok_or_else(|| candle_core::Error::Msg("batch norm: backward before forward".into()))?;
         let g = grad.contiguous()?;
         let x = x.contiguous()?;
+        let gamma: Vec<f32> = gamma.to_vec1()?;
+        let affine = forward_affine(&gamma, &beta.to_vec1()?, &stats, self.eps);
         let inv: Vec<f32> = stats.var.iter().map(|&v| inv_std(v, self.eps)).collect();
-        // [2, c]: row 0 = Σ dy (dβ), row 1 = Σ dy x̂ (dγ).
+        // [2, c]: row 0 = Σ d (dβ), row 1 = Σ d x̂ (dγ), d = dy act'(y).
         let sums = x.apply_op2_no_bwd(
             &g,
             &GradSums {
                 mean: stats.mean.clone(),
                 inv_std: inv.clone(),
+                affine: affine.clone(),
+                act: self.act,
             },
         )?;
         let s: Vec<Vec<f32>> = sums.to_vec2()?;
-        let gamma: Vec<f32> = gamma.to_vec1()?;
         let m = stats.count as f32;
-        // dx = a dy + b x + k per channel (the closed form above, expanded).
-        let coef: Vec<(f32, f32, f32)> = (0..gamma.len())
+        // dx = a d + b x + k per channel (the closed form above, expanded).
+        let coef: Vec<Coef> = (0..gamma.len())
             .map(|ci| {
                 let a = gamma[ci] * inv[ci];
                 let b = -a * inv[ci] * s[1][ci] / m;
-                (a, b, -b * stats.mean[ci] - a * s[0][ci] / m)
+                let (scale, shift) = affine[ci];
+                Coef {
+                    a,
+                    b,
+                    k: -b * stats.mean[ci] - a * s[0][ci] / m,
+                    scale,
+                    shift,
+                }
             })
             .collect();
-        let dx = g.apply_op2_no_bwd(&x, &GradInput { coef })?;
+        let dx = g.apply_op2_no_bwd(
+            &x,
+            &GradInput {
+                coef,
+                act: self.act,
+            },
+        )?;
         Ok((Some(dx), Some(sums.get(1)?), Some(sums.get(0)?)))
     }
 }
 
-/// `[Σ dy, Σ dy (x - μ) / σ]` per channel; arguments `(x, dy)`.
+/// `[Σ d, Σ d (x - μ) / σ]` per channel with `d = dy act'(y)`; arguments `(x, dy)`.
 struct GradSums {
     mean: Vec<f32>,
     inv_std: Vec<f32>,
+    /// The forward's `(scale, shift)`, to recompute `y`.
+    affine: Vec<(f32, f32)>,
+    act: Act,
 }
 
 impl CustomOp2 for GradSums {
@@ -220,15 +277,12 @@ impl CustomOp2 for GradSums {
             .into_par_iter()
             .map(|ci| {
                 let (mu, is) = (self.mean[ci] as f64, self.inv_std[ci] as f64);
+                let (scale, shift) = self.affine[ci];
                 let (mut a, mut b) = (0f64, 0f64);
                 for ni in 0..n {
                     let off = (ni * c + ci) * plane;
                     let (xr, gr) = (&x[off..][..plane], &g[off..][..plane]);
-                    let (mut ra, mut rb) = (0f64, 0f64);
-                    for (&xv, &gv) in xr.iter().zip(gr) {
-                        ra += gv as f64;
-                        rb += gv as f64 * (xv as f64 - mu);
-                    }
+                    let (ra, rb) = reduce::grad_sums(gr, xr, mu, self.act, scale, shift);
                     a += ra;
                     b += rb;
                 }
@@ -241,9 +295,10 @@ impl CustomOp2 for GradSums {
     }
 }
 
-/// `dx = a dy + b x + k` with per-channel `(a, b, k)`; arguments `(dy, x)`.
+/// `dx = a dy act'(y) + b x + k` per channel; arguments `(dy, x)`.
 struct GradInput {
-    coef: Vec<(f32, f32, f32)>,
+    coef: Vec<Coef>,
+    act: Act,
 }
 
 impl CustomOp2 for GradInput {
@@ -263,7 +318,10 @@ impl CustomOp2 for GradInput {
             candle_core::bail!("batch norm backward: shape mismatch")
         }
         let mut dx = vec![0f32; g.len()];
-        per_plane_affine(&mut dx, g, Some(x), c, plane, &self.coef);
+        dx.par_chunks_mut(plane).enumerate().for_each(|(i, dst)| {
+            let (g, x) = (&g[i * plane..][..plane], &x[i * plane..][..plane]);
+            grad_input_plane(dst, g, x, &self.coef[i % c], self.act);
+        });
         Ok((CpuStorage::F32(dx), l1.shape().clone()))
     }
 }

@@ -19,37 +19,6 @@ pub enum Act {
     Gelu,
 }
 
-/// Defines `fn $name` that dispatches at run time to copies of `$body`
-/// compiled with AVX-512 / AVX2+FMA enabled (helpers must be `#[inline(always)]`).
-macro_rules! multiversion {
-    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
-        $(#[$m])*
-        $vis fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-                unsafe fn v4($($arg: $ty),*) $body
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn v3($($arg: $ty),*) $body
-                if std::arch::is_x86_feature_detected!("avx512f")
-                    && std::arch::is_x86_feature_detected!("avx512vl")
-                {
-                    // SAFETY: the features were detected on this CPU.
-                    return unsafe { v4($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: as above.
-                    return unsafe { v3($($arg),*) };
-                }
-            }
-            fn base($($arg: $ty),*) $body
-            base($($arg),*)
-        }
-    };
-}
-
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
 const GELU_C: f32 = 0.044_715;
 
@@ -86,12 +55,12 @@ fn gelu_gate(x: f32) -> f32 {
 }
 
 #[inline(always)]
-fn gelu1(x: f32) -> f32 {
+pub(crate) fn gelu1(x: f32) -> f32 {
     x * gelu_gate(x)
 }
 
 #[inline(always)]
-fn gelu_grad1(x: f32) -> f32 {
+pub(crate) fn gelu_grad1(x: f32) -> f32 {
     let s = gelu_gate(x);
     let du = SQRT_2_OVER_PI * (1.0 + 3.0 * GELU_C * x * x);
     s + x * s * (1.0 - s) * 2.0 * du

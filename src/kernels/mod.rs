@@ -13,6 +13,9 @@
 //! other dtypes, shapes the engine does not plan) takes candle's stock ops.
 //! All parallel work runs on the rayon global pool.
 
+#[macro_use]
+mod multiversion;
+
 mod batch_norm;
 mod buffers;
 mod cat;
@@ -23,6 +26,7 @@ mod engine;
 pub mod gates;
 mod micro;
 mod ops;
+mod reduce;
 pub mod resize;
 mod strided;
 mod winograd;

@@ -11,6 +11,7 @@ use super::conv::{
 };
 use super::eltwise::{contiguous_slice as slice, Act};
 use super::engine::Packed;
+use super::reduce;
 
 fn dims4(l: &Layout) -> Result<(usize, usize, usize, usize)> {
     l.shape().dims4()
@@ -90,9 +91,11 @@ impl CustomOp3 for ConvOp {
             ),
             dilation: p.dilation,
         };
-        let gx = convt_raw(&g, &w.contiguous()?, None, &tp)?;
-        let gw = grad_weight_raw(&x.contiguous()?, &g, (kh, kw), &p)?;
-        Ok((Some(gx), Some(gw), Some(bias_grad(&g)?)))
+        // A network's input (the frame) has no gradient to receive: its
+        // adjoint conv would be one of the larger convs of a step.
+        let gx = needed(x, || convt_raw(&g, &w.contiguous()?, None, &tp))?;
+        let gw = needed(w, || grad_weight_raw(&x.contiguous()?, &g, (kh, kw), &p))?;
+        Ok((gx, gw, Some(bias_grad(&g)?)))
     }
 }
 
@@ -160,15 +163,29 @@ impl CustomOp3 for ConvTOp {
         };
         // The adjoint of a transposed conv is the conv with the same weights;
         // output padding only adds rows that no input pixel reaches.
-        let mut gx = conv_raw(&g, &w.contiguous()?, None, &cp)?;
-        let (_, _, gh, gw) = gx.dims4()?;
-        if (gh, gw) != (h, wd) {
-            gx = gx.narrow(2, 0, h)?.narrow(3, 0, wd)?.contiguous()?;
-        }
+        let gx = needed(x, || {
+            let gx = conv_raw(&g, &w.contiguous()?, None, &cp)?;
+            let (_, _, gh, gw) = gx.dims4()?;
+            if (gh, gw) == (h, wd) {
+                Ok(gx)
+            } else {
+                gx.narrow(2, 0, h)?.narrow(3, 0, wd)?.contiguous()
+            }
+        })?;
         // dW[ci, co] pairs input channel ci with gradient channel co: the conv
         // weight gradient with the roles of input and output swapped.
-        let gw = grad_weight_raw(&g, &x.contiguous()?, (kh, kw), &cp)?;
-        Ok((Some(gx), Some(gw), Some(bias_grad(&g)?)))
+        let gw = needed(w, || grad_weight_raw(&g, &x.contiguous()?, (kh, kw), &cp))?;
+        Ok((gx, gw, Some(bias_grad(&g)?)))
+    }
+}
+
+/// The gradient `grad()` computes for `arg`, unless no gradient flows to
+/// `arg` (neither a variable nor computed from one), as for a network's input.
+fn needed(arg: &Tensor, grad: impl FnOnce() -> Result<Tensor>) -> Result<Option<Tensor>> {
+    if arg.track_op() {
+        grad().map(Some)
+    } else {
+        Ok(None)
     }
 }
 
@@ -265,12 +282,7 @@ impl CustomOp1 for BiasGrad {
             .into_par_iter()
             .map(|ci| {
                 (0..n)
-                    .map(|ni| {
-                        g[(ni * c + ci) * plane..][..plane]
-                            .iter()
-                            .map(|&v| v as f64)
-                            .sum::<f64>()
-                    })
+                    .map(|ni| reduce::sum(&g[(ni * c + ci) * plane..][..plane]))
                     .sum::<f64>() as f32
             })
             .collect();

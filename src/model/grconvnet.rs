@@ -35,10 +35,17 @@ impl GrConvNetConfig {
     }
 }
 
-/// A convolution followed by BatchNorm; the ReLU is left to the caller because
-/// `conv6`-style layers and the second half of a residual block go without one.
-fn conv_bn(x: &Tensor, conv: &impl Module, bn: &BatchNorm2d, train: bool) -> Result<Tensor> {
-    bn.forward_t(&conv.forward(x)?, train)
+/// A convolution, BatchNorm and an activation (`Act::None` for the second
+/// half of a residual block); in training the activation runs inside the
+/// BatchNorm op.
+fn conv_bn(
+    x: &Tensor,
+    conv: &impl Module,
+    bn: &BatchNorm2d,
+    train: bool,
+    act: Act,
+) -> Result<Tensor> {
+    bn.forward_act(&conv.forward(x)?, train, act)
 }
 
 /// `ResidualBlock`: two 3x3 conv + BN, ReLU between them, identity skip and no
@@ -73,8 +80,8 @@ impl ModuleT for ResidualBlock {
                 .conv2
                 .forward_fused(&y, Some(&self.bn2), Act::None, Some(x));
         }
-        let y = conv_bn(x, &self.conv1, &self.bn1, train)?.relu()?;
-        let y = conv_bn(&y, &self.conv2, &self.bn2, train)?;
+        let y = conv_bn(x, &self.conv1, &self.bn1, train, Act::Relu)?;
+        let y = conv_bn(&y, &self.conv2, &self.bn2, train, Act::None)?;
         y + x
     }
 }
@@ -248,14 +255,14 @@ impl GraspNet for GrConvNet3 {
             let x = self.conv6.forward_fused(&x, None, Act::None, None)?;
             return self.heads.forward_eval(&x);
         }
-        let x = conv_bn(x, &self.conv1, &self.bn1, train)?.relu()?;
-        let x = conv_bn(&x, &self.conv2, &self.bn2, train)?.relu()?;
-        let mut x = conv_bn(&x, &self.conv3, &self.bn3, train)?.relu()?;
+        let x = conv_bn(x, &self.conv1, &self.bn1, train, Act::Relu)?;
+        let x = conv_bn(&x, &self.conv2, &self.bn2, train, Act::Relu)?;
+        let mut x = conv_bn(&x, &self.conv3, &self.bn3, train, Act::Relu)?;
         for block in &self.res {
             x = block.forward_t(&x, train)?;
         }
-        let x = conv_bn(&x, &self.conv4, &self.bn4, train)?.relu()?;
-        let x = conv_bn(&x, &self.conv5, &self.bn5, train)?.relu()?;
+        let x = conv_bn(&x, &self.conv4, &self.bn4, train, Act::Relu)?;
+        let x = conv_bn(&x, &self.conv5, &self.bn5, train, Act::Relu)?;
         let x = self.conv6.forward(&x)?;
         // One nn.Dropout per head in the original: each draws its own mask.
         self.heads

@@ -359,19 +359,30 @@ fn stock_bn_train(
 #[test]
 fn batch_norm_train_matches_candle_forward_gradients_and_running_stats() {
     use candle_core::ModuleT;
-    let ours = |x: &Tensor, g: &Tensor, b: &Tensor| {
-        kernels::batch_norm_train(x, g, b, 1e-5).map(|(y, _)| y)
-    };
-    let theirs = |x: &Tensor, g: &Tensor, b: &Tensor| stock_bn_train(x, g, b).map(|(y, ..)| y);
-    // Odd planes, batch 1 and 8, a one-pixel plane, and an offset mean (the
-    // two-pass variance must not lose it to cancellation).
-    for (i, shape) in [[1, 5, 7, 9], [8, 3, 13, 11], [2, 16, 28, 28], [8, 4, 1, 1]]
-        .iter()
-        .enumerate()
-    {
-        let c = shape[1];
-        let worst = compare(shape, &[c], c, &ours, &theirs, 90 + i as u64 * 10);
-        println!("batch norm {shape:?}: worst relative difference {worst:.2e}");
+    // The activation fused into the op against the BatchNorm followed by
+    // candle's own ReLU or GELU (tanh) and their gradients.
+    for act in [Act::None, Act::Relu, Act::Gelu] {
+        let ours = |x: &Tensor, g: &Tensor, b: &Tensor| {
+            kernels::batch_norm_train(x, g, b, 1e-5, act).map(|(y, _)| y)
+        };
+        let theirs = |x: &Tensor, g: &Tensor, b: &Tensor| {
+            let (y, ..) = stock_bn_train(x, g, b)?;
+            match act {
+                Act::None => Ok(y),
+                Act::Relu => y.relu(),
+                Act::Gelu => y.gelu(),
+            }
+        };
+        // Odd planes, batch 1 and 8, a one-pixel plane, and an offset mean (the
+        // two-pass variance must not lose it to cancellation).
+        for (i, shape) in [[1, 5, 7, 9], [8, 3, 13, 11], [2, 16, 28, 28], [8, 4, 1, 1]]
+            .iter()
+            .enumerate()
+        {
+            let c = shape[1];
+            let worst = compare(shape, &[c], c, &ours, &theirs, 90 + i as u64 * 10);
+            println!("batch norm + {act:?} {shape:?}: worst relative difference {worst:.2e}");
+        }
     }
 
     // The layer: running statistics after two train-mode steps, as candle-nn's.
@@ -417,4 +428,58 @@ fn batch_norm_train_matches_candle_forward_gradients_and_running_stats() {
         &reference.forward_t(&x, false).unwrap(),
     );
     assert!(e < 1e-5, "eval after training {e}");
+}
+
+#[test]
+fn batch_norm_layer_forward_act_trains_like_bn_then_activation() {
+    use candle_core::ModuleT;
+    // The layer's fused train path (one op) against the same layer's
+    // BatchNorm followed by the activation as its own op.
+    let varmap = candle_nn::VarMap::new();
+    let vb = candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu);
+    let layer = graspd::model::layers::BatchNorm2d::new(vb, 5).unwrap();
+    for (act, seed) in [(Act::Relu, 500), (Act::Gelu, 600)] {
+        let x = Var::from_tensor(&rand(&[2, 5, 6, 7], seed)).unwrap();
+        let r = rand(&[2, 5, 6, 7], seed + 1);
+        let fused = layer.forward_act(x.as_tensor(), true, act).unwrap();
+        let bn = layer.forward_t(x.as_tensor(), true).unwrap();
+        let split = match act {
+            Act::Relu => bn.relu().unwrap(),
+            _ => graspd::model::layers::gelu_tanh(&bn).unwrap(),
+        };
+        assert!(rel_diff(&fused, &split) < 1e-6, "{act:?} forward");
+        let grad = |y: &Tensor| {
+            let g = (y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            g.get(x.as_tensor()).unwrap().clone()
+        };
+        let d = rel_diff(&grad(&fused), &grad(&split));
+        assert!(d < 1e-5, "{act:?} input gradient: {d}");
+    }
+}
+
+#[test]
+fn conv_on_a_plain_input_leaves_it_without_a_gradient() {
+    // A network's first conv: its input is data, so no adjoint conv runs for
+    // it, and the weight and bias gradients are those of a tracked input.
+    let p = cp(1, (4, 4), 1);
+    let w = Var::from_tensor(&rand(&[6, 4, 9, 9], 701)).unwrap();
+    let b = Var::from_tensor(&rand(&[6], 702)).unwrap();
+    let data = rand(&[2, 4, 20, 18], 703);
+    let r = rand(&[2, 6, 20, 18], 704);
+    let run = |x: &Tensor| {
+        let y = kernels::conv2d(x, w.as_tensor(), Some(b.as_tensor()), &p, 1).unwrap();
+        (&y * &r).unwrap().sum_all().unwrap().backward().unwrap()
+    };
+    let plain = run(&data);
+    let xv = Var::from_tensor(&data).unwrap();
+    let tracked = run(xv.as_tensor());
+    assert!(plain.get(&data).is_none(), "a plain input got a gradient");
+    assert!(tracked.get(xv.as_tensor()).is_some());
+    for v in [&w, &b] {
+        let d = rel_diff(
+            plain.get(v.as_tensor()).unwrap(),
+            tracked.get(v.as_tensor()).unwrap(),
+        );
+        assert_eq!(d, 0.0);
+    }
 }

@@ -5,7 +5,8 @@ use std::cell::RefCell;
 use candle_core::{DType, ModuleT, Result, Tensor, Var};
 use candle_nn::{BatchNormConfig, VarBuilder};
 
-use crate::kernels::{self, BatchStats};
+use super::gelu_tanh;
+use crate::kernels::{self, Act, BatchStats};
 use crate::model::summary::{self, LayerRecord};
 
 /// `nn.BatchNorm2d` (eps 1e-5, momentum 0.1): keys weight, bias, running_mean, running_var.
@@ -38,8 +39,14 @@ impl BatchNorm2d {
 
     /// Train mode through the one-op kernel; the running statistics are
     /// updated as candle-nn and PyTorch do (momentum 0.1, unbiased variance).
-    fn forward_train_fused(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor) -> Result<Tensor> {
-        let (y, stats) = kernels::batch_norm_train(x, gamma, beta, self.inner.eps())?;
+    fn forward_train_fused(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        beta: &Tensor,
+        act: Act,
+    ) -> Result<Tensor> {
+        let (y, stats) = kernels::batch_norm_train(x, gamma, beta, self.inner.eps(), act)?;
         if collecting() {
             report(&self.name, stats.clone());
         }
@@ -58,21 +65,46 @@ impl BatchNorm2d {
     }
 }
 
+impl BatchNorm2d {
+    /// `act(bn(x))`. In train mode on the kernels the activation runs inside
+    /// the BatchNorm op (one autograd node, see `kernels::batch_norm_train`);
+    /// elsewhere it follows as its own op.
+    pub fn forward_act(&self, x: &Tensor, train: bool, act: Act) -> Result<Tensor> {
+        if let Some(y) = self.forward_train_kernel(x, train, act)? {
+            return Ok(y);
+        }
+        let y = self.forward_t(x, train)?;
+        match act {
+            Act::None => Ok(y),
+            Act::Relu => y.relu(),
+            Act::Gelu => gelu_tanh(&y),
+        }
+    }
+
+    /// The fused train-mode op where it applies.
+    fn forward_train_kernel(&self, x: &Tensor, train: bool, act: Act) -> Result<Option<Tensor>> {
+        match self.inner.weight_and_bias() {
+            Some((gamma, beta)) if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) => {
+                let y = self.forward_train_fused(x, gamma, beta, act)?;
+                self.record(x, &y, false);
+                Ok(Some(y))
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
 impl ModuleT for BatchNorm2d {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let y = match self.inner.weight_and_bias() {
-            Some((gamma, beta)) if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) => {
-                self.forward_train_fused(x, gamma, beta)?
-            }
-            _ => {
-                // The fused kernel reports the statistics it computed; this
-                // path has none to hand, so they are computed only when asked.
-                if train && collecting() {
-                    report(&self.name, channel_statistics(x)?);
-                }
-                self.inner.forward_t(x, train)?
-            }
-        };
+        if let Some(y) = self.forward_train_kernel(x, train, Act::None)? {
+            return Ok(y);
+        }
+        // The fused kernel reports the statistics it computed; this path has
+        // none to hand, so they are computed only when asked.
+        if train && collecting() {
+            report(&self.name, channel_statistics(x)?);
+        }
+        let y = self.inner.forward_t(x, train)?;
         self.record(x, &y, false);
         Ok(y)
     }

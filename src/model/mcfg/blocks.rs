@@ -7,8 +7,7 @@ use candle_nn::VarBuilder;
 
 use crate::kernels::Act;
 use crate::model::layers::{
-    amax_keepdim, gelu_tanh, max_pool2d, BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d,
-    ConvTransposeSpec,
+    amax_keepdim, max_pool2d, BatchNorm2d, Conv2d, ConvSpec, ConvTranspose2d, ConvTransposeSpec,
 };
 
 /// Conv + BatchNorm + GELU (tanh). Keys: `<name>.conv.*`, `<name>.bn.*`.
@@ -29,7 +28,8 @@ impl CbgBlock {
 impl ModuleT for CbgBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if train {
-            gelu_tanh(&self.bn.forward_t(&self.conv.forward(x)?, train)?)
+            self.bn
+                .forward_act(&self.conv.forward(x)?, train, Act::Gelu)
         } else {
             self.conv.forward_fused(x, Some(&self.bn), Act::Gelu, None)
         }
@@ -54,7 +54,8 @@ impl TbgBlock {
 impl ModuleT for TbgBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if train {
-            gelu_tanh(&self.bn.forward_t(&self.conv.forward(x)?, train)?)
+            self.bn
+                .forward_act(&self.conv.forward(x)?, train, Act::Gelu)
         } else {
             self.conv.forward_fused(x, Some(&self.bn), Act::Gelu, None)
         }
@@ -93,7 +94,9 @@ impl ModuleT for ResBlock {
                 .conv2
                 .forward_fused(&y, Some(&self.bn2), Act::None, Some(x));
         }
-        let y = gelu_tanh(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
+        let y = self
+            .bn1
+            .forward_act(&self.conv1.forward(x)?, train, Act::Gelu)?;
         let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train)?;
         x + y
     }

@@ -10,9 +10,7 @@ use candle_nn::VarBuilder;
 
 use super::blocks::adaptive_max_pool2d;
 use crate::kernels::Act;
-use crate::model::layers::{
-    cat_channels, gelu_tanh, resize_bilinear, BatchNorm2d, Conv2d, ConvSpec,
-};
+use crate::model::layers::{cat_channels, resize_bilinear, BatchNorm2d, Conv2d, ConvSpec};
 
 /// Width and split of an MSFEM.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -73,7 +71,7 @@ impl ModuleT for MsfemBranch {
         };
         let y = if train {
             let d = self.pw.forward(&self.dw.forward(&p)?)?;
-            let d = gelu_tanh(&self.bn.forward_t(&d, train)?)?;
+            let d = self.bn.forward_act(&d, train, Act::Gelu)?;
             (&d + self.conv5x1.forward(&self.conv1x5.forward(&d)?)?)?
         } else {
             let d = self.dw.forward(&p)?;
