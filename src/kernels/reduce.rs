@@ -84,15 +84,29 @@ pub(crate) fn act_grad(act: Act, z: f32) -> f32 {
     }
 }
 
+/// Elements whose `d` is computed in f32 before they are summed in f64.
+const BLOCK: usize = 256;
+
 /// `(Σ d, Σ d (x - mean))` with `d = g act'(scale x + shift)`, one activation.
+/// `d` is formed a block at a time in f32 (a loop that vectorises like the
+/// activation's own backward pass), then summed.
 #[inline(always)]
 fn grad_sums_with(g: &[f32], x: &[f32], mean: f64, act: Act, scale: f32, shift: f32) -> (f64, f64) {
     let n = g.len().min(x.len());
-    let (g, x) = (&g[..n], &x[..n]);
-    lane_sum2(n, |i| {
-        let d = (g[i] * act_grad(act, scale * x[i] + shift)) as f64;
-        (d, d * (x[i] as f64 - mean))
-    })
+    let mut d = [0f32; BLOCK];
+    let (mut sd, mut sdx) = (0f64, 0f64);
+    for (gb, xb) in g[..n].chunks(BLOCK).zip(x[..n].chunks(BLOCK)) {
+        let d = &mut d[..gb.len()];
+        for ((d, &gv), &xv) in d.iter_mut().zip(gb).zip(xb) {
+            *d = gv * act_grad(act, scale * xv + shift);
+        }
+        let (a, b) = lane_sum2(d.len(), |i| {
+            (d[i] as f64, d[i] as f64 * (xb[i] as f64 - mean))
+        });
+        sd += a;
+        sdx += b;
+    }
+    (sd, sdx)
 }
 
 multiversion! {
