@@ -161,7 +161,7 @@ pub fn max_pool(x: &Tensor, k: (usize, usize)) -> Result<Tensor> {
     x.contiguous()?.apply_op1_no_bwd(&MaxPool(k))
 }
 
-struct MaxPool((usize, usize));
+pub(crate) struct MaxPool(pub(crate) (usize, usize));
 
 impl CustomOp1 for MaxPool {
     fn name(&self) -> &'static str {

@@ -26,6 +26,7 @@ mod engine;
 pub mod gates;
 mod micro;
 mod ops;
+mod pool;
 mod reduce;
 pub mod resize;
 mod strided;
@@ -41,6 +42,7 @@ pub use cat::cat_channels;
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
 use engine::Packed;
+pub use pool::max_pool_train;
 pub(crate) use resize::resize_bilinear;
 
 /// Threads the kernels use: the rayon global pool's size.

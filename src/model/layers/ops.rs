@@ -124,11 +124,12 @@ pub fn gelu_tanh(x: &Tensor) -> Result<Tensor> {
 /// candle's own `max_pool2d` backward (0.11) multiplies each window's gradient
 /// by (its number of maxima) / (kh * kw) instead of dividing by the number of
 /// maxima: a unique maximum gets 1/4 of its gradient through a 2x2 pool, 1/64
-/// through an 8x8 one. So while gradients are tracked the windows become axes
-/// of a reshape and are reduced with `max`, whose backward hands the whole
-/// gradient to the maximum (to each of tied maxima, where PyTorch picks one;
-/// ties of real-valued activations do not occur in practice). Inference keeps
-/// candle's pooling kernel: the two forwards are the same maxima.
+/// through an 8x8 one. So while gradients are tracked, CPU f32 tensors take
+/// [`kernels::max_pool_train`] (the whole gradient to each window's first
+/// maximum, as PyTorch); elsewhere the windows become axes of a reshape and
+/// are reduced with `max`, whose backward hands the whole gradient to the
+/// maximum (to each of tied maxima). Inference keeps candle's pooling kernel:
+/// the forwards are the same maxima.
 pub fn max_pool2d(x: &Tensor, (kh, kw): (usize, usize)) -> Result<Tensor> {
     if !x.track_op() {
         return x.max_pool2d_with_stride((kh, kw), (kh, kw));
@@ -137,6 +138,9 @@ pub fn max_pool2d(x: &Tensor, (kh, kw): (usize, usize)) -> Result<Tensor> {
     let (oh, ow) = (h / kh, w / kw);
     if oh == 0 || ow == 0 {
         candle_core::bail!("max pool {kh}x{kw} of a {h}x{w} input")
+    }
+    if kernels::serves(&[x]) {
+        return kernels::max_pool_train(x, (kh, kw));
     }
     let x = if (oh * kh, ow * kw) == (h, w) {
         x.clone()
