@@ -6,8 +6,9 @@
 //! strided transposed convs through the sub-pixel decomposition ([`conv`]).
 //! Backward passes reuse the same engine (grad input = the adjoint conv,
 //! grad weight = per-tap GEMMs of the gradient against the shifted input).
-//! Training also gets train-mode BatchNorm as one op ([`batch_norm_train`])
-//! instead of candle-nn's chain of broadcast ops and their adjoints.
+//! Training also gets train-mode BatchNorm, with the activation after it, as
+//! one op ([`batch_norm_train`]) instead of candle-nn's chain of broadcast ops
+//! and their adjoints, and max pooling with a backward pass ([`max_pool_train`]).
 //!
 //! The kernels serve only CPU f32 tensors; anything else (a CUDA device,
 //! other dtypes, shapes the engine does not plan) takes candle's stock ops.
