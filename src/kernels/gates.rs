@@ -105,7 +105,7 @@ pub fn apply_gates(s: &Tensor, f: &Tensor, spatial: &Tensor, channel: &Tensor) -
         .apply_op3_no_bwd(&f.contiguous()?, &gates.contiguous()?, &ApplyGates)
 }
 
-struct ApplyGates;
+pub(crate) struct ApplyGates;
 
 impl CustomOp3 for ApplyGates {
     fn name(&self) -> &'static str {

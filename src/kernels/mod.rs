@@ -25,6 +25,7 @@ mod depthwise;
 pub mod eltwise;
 mod engine;
 pub mod gates;
+mod gates_train;
 mod micro;
 mod ops;
 mod pool;
@@ -43,6 +44,7 @@ pub use cat::cat_channels;
 pub use conv::{ConvParams, ConvTParams};
 pub use eltwise::Act;
 use engine::Packed;
+pub use gates_train::{apply_gates_train, channel_mean_max};
 pub use pool::max_pool_train;
 pub(crate) use resize::resize_bilinear;
 

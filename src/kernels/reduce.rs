@@ -67,6 +67,15 @@ multiversion! {
     }
 }
 
+multiversion! {
+    /// `Σ a b`.
+    pub(crate) fn dot(a: &[f32], b: &[f32]) -> f64 {
+        let n = a.len().min(b.len());
+        let (a, b) = (&a[..n], &b[..n]);
+        lane_sum(n, |i| a[i] as f64 * b[i] as f64)
+    }
+}
+
 /// `act'(z)` for the activations a train-mode BatchNorm may fuse.
 #[inline(always)]
 pub(crate) fn act_grad(act: Act, z: f32) -> f32 {
@@ -149,6 +158,8 @@ mod tests {
             let mean = 0.3;
             let sq: f64 = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum();
             assert!((sum_sq_dev(&x, mean) - sq).abs() < 1e-9, "n={n}");
+            let xg: f64 = x.iter().zip(&g).map(|(&a, &b)| a as f64 * b as f64).sum();
+            assert!((dot(&x, &g) - xg).abs() < 1e-9, "n={n}");
             let (scale, shift) = (1.5f32, -0.25f32);
             for act in [Act::None, Act::Relu, Act::Gelu] {
                 let (mut a, mut b) = (0f64, 0f64);

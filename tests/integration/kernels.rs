@@ -483,3 +483,61 @@ fn conv_on_a_plain_input_leaves_it_without_a_gradient() {
         assert_eq!(d, 0.0);
     }
 }
+
+#[test]
+fn cfam_gate_ops_train_like_the_composed_candle_ops() {
+    use graspd::model::layers::amax_keepdim;
+    // s with exact ties across channels at some pixels (as after resizing),
+    // so the channel maximum's even split among ties is exercised.
+    let (n, c, h, w) = (2, 5, 6, 7);
+    let base = rand(&[n, c, h, w], 801);
+    let tied = base.narrow(1, 0, 1).unwrap().repeat((1, 2, 1, 1)).unwrap();
+    let s0 = Tensor::cat(&[&tied, &base.narrow(1, 2, c - 2).unwrap()], 1).unwrap();
+    let s = Var::from_tensor(&s0).unwrap();
+    let f = Var::from_tensor(&rand(&[n, c, h, w], 802)).unwrap();
+    let sp = Var::from_tensor(&rand(&[n, 1, h, w], 803)).unwrap();
+    let ch = Var::from_tensor(&rand(&[n, c], 804)).unwrap();
+    let r_pool = rand(&[n, 2, h, w], 805);
+    let r_out = rand(&[n, c, h, w], 806);
+    let run = |fused: bool| {
+        let pooled = if fused {
+            kernels::channel_mean_max(s.as_tensor()).unwrap()
+        } else {
+            kernels::cat_channels(&[
+                &s.as_tensor().mean_keepdim(1).unwrap(),
+                &amax_keepdim(s.as_tensor(), 1).unwrap(),
+            ])
+            .unwrap()
+        };
+        let g = if fused {
+            kernels::apply_gates_train(s.as_tensor(), f.as_tensor(), sp.as_tensor(), ch.as_tensor())
+                .unwrap()
+        } else {
+            let fs = s.as_tensor().broadcast_mul(sp.as_tensor()).unwrap();
+            let fc = f
+                .as_tensor()
+                .broadcast_mul(&ch.as_tensor().reshape((n, c, 1, 1)).unwrap())
+                .unwrap();
+            (fs + fc).unwrap()
+        };
+        let loss = ((&pooled * &r_pool).unwrap().sum_all().unwrap()
+            + (&g * &r_out).unwrap().sum_all().unwrap())
+        .unwrap();
+        let grads = loss.backward().unwrap();
+        let get = |v: &Var| grads.get(v.as_tensor()).unwrap().clone();
+        (pooled, g, [get(&s), get(&f), get(&sp), get(&ch)])
+    };
+    let (p1, g1, d1) = run(true);
+    let (p2, g2, d2) = run(false);
+    assert!(rel_diff(&p1, &p2) < 1e-6, "pooled");
+    assert!(rel_diff(&g1, &g2) < 1e-6, "gated sum");
+    for (name, a, b) in [
+        ("ds", 0, 0),
+        ("df", 1, 1),
+        ("dspatial", 2, 2),
+        ("dchannel", 3, 3),
+    ] {
+        let d = rel_diff(&d1[a], &d2[b]);
+        assert!(d < 1e-5, "{name}: {d}");
+    }
+}

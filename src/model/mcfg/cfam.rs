@@ -140,17 +140,29 @@ impl Cfam {
                 candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
             gates::apply_gates(&s, &f, &spatial, &channel)?
         } else {
-            let pooled = cat_channels(&[&s.mean_keepdim(1)?, &amax_keepdim(&s, 1)?])?;
+            // Training (or another device): autograd through the gates. On
+            // the CPU kernels the channel pooling and the gated sum are ops
+            // with their own backward passes (`kernels::gates_train`).
+            let kernel_gates = kernels::serves(&[&s, &f]);
+            let pooled = if kernel_gates {
+                kernels::channel_mean_max(&s)?
+            } else {
+                cat_channels(&[&s.mean_keepdim(1)?, &amax_keepdim(&s, 1)?])?
+            };
             let spatial = candle_nn::ops::sigmoid(&self.spatial.forward(&pooled)?)?;
-            // Paper 3.4: X_spatial = X_multi (x) W_spatial, the dilated sum gated.
-            let fs = s.broadcast_mul(&spatial)?;
             let (avg, max) = global_avg_max(&f)?;
             // One call on both descriptors: the FC is shared, and the layer table
             // must list its parameters once. Rows do not mix, so frames stay apart.
             let both = self.shared_fc(&Tensor::cat(&[&avg, &max], 0)?)?;
             let channel =
                 candle_nn::ops::sigmoid(&(both.narrow(0, 0, n)? + both.narrow(0, n, n)?)?)?;
-            (fs + f.broadcast_mul(&channel.reshape((n, c, 1, 1))?)?)?
+            if kernel_gates {
+                kernels::apply_gates_train(&s, &f, &spatial, &channel)?
+            } else {
+                // Paper 3.4: X_spatial = X_multi (x) W_spatial, the dilated sum gated.
+                let fs = s.broadcast_mul(&spatial)?;
+                (fs + f.broadcast_mul(&channel.reshape((n, c, 1, 1))?)?)?
+            }
         };
         let x5 = conv(&self.out_x5, &g, None)?;
         let pooled = if fast && h % h2 == 0 && w % w2 == 0 {
