@@ -1,5 +1,6 @@
 //! One-pass CPU kernels for the attention gates of MCFG-Net's CFAM, used at
-//! inference only (no backward; training keeps the composed candle ops).
+//! inference (no backward; training uses [`super::gates_train`], whose ops
+//! share the gated sum's forward with this module).
 //!
 //! Composed from candle ops, each gate costs several full passes over a
 //! `[n, 48, 224, 224]` tensor: channel mean, channel max, a concatenation, a
