@@ -10,25 +10,8 @@ use super::eltwise::{gelu_grad1, Act};
 
 const LANES: usize = 8;
 
-/// `Σ f(i)` over `0..len` in `LANES` interleaved f64 accumulators.
-#[inline(always)]
-fn lane_sum(len: usize, f: impl Fn(usize) -> f64) -> f64 {
-    let mut acc = [0f64; LANES];
-    let full = len / LANES * LANES;
-    let mut i = 0;
-    while i < full {
-        for (l, a) in acc.iter_mut().enumerate() {
-            *a += f(i + l);
-        }
-        i += LANES;
-    }
-    for (l, j) in (full..len).enumerate() {
-        acc[l] += f(j);
-    }
-    acc.iter().sum()
-}
-
-/// Two sums at once, as [`lane_sum`].
+/// `(Σ f(i).0, Σ f(i).1)` over `0..len`, each in `LANES` interleaved f64
+/// accumulators.
 #[inline(always)]
 fn lane_sum2(len: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
     let (mut p, mut q) = ([0f64; LANES], [0f64; LANES]);
@@ -48,6 +31,12 @@ fn lane_sum2(len: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
         q[l] += b;
     }
     (p.iter().sum(), q.iter().sum())
+}
+
+/// `Σ f(i)` over `0..len`, as [`lane_sum2`] (the unused second sum compiles away).
+#[inline(always)]
+fn lane_sum(len: usize, f: impl Fn(usize) -> f64) -> f64 {
+    lane_sum2(len, |i| (f(i), 0.0)).0
 }
 
 multiversion! {

@@ -5,7 +5,7 @@ use std::cell::RefCell;
 use candle_core::{DType, ModuleT, Result, Tensor, Var};
 use candle_nn::{BatchNormConfig, VarBuilder};
 
-use super::gelu_tanh;
+use super::conv::finish_unfused;
 use crate::kernels::{self, Act, BatchStats};
 use crate::model::summary::{self, LayerRecord};
 
@@ -63,41 +63,17 @@ impl BatchNorm2d {
         running_var.set(&((running_var.as_tensor() * (1.0 - m))? + (var * (m * unbiased))?)?)?;
         Ok(y)
     }
-}
 
-impl BatchNorm2d {
     /// `act(bn(x))`. In train mode on the kernels the activation runs inside
     /// the BatchNorm op (one autograd node, see `kernels::batch_norm_train`);
     /// elsewhere it follows as its own op.
     pub fn forward_act(&self, x: &Tensor, train: bool, act: Act) -> Result<Tensor> {
-        if let Some(y) = self.forward_train_kernel(x, train, act)? {
-            return Ok(y);
-        }
-        let y = self.forward_t(x, train)?;
-        match act {
-            Act::None => Ok(y),
-            Act::Relu => y.relu(),
-            Act::Gelu => gelu_tanh(&y),
-        }
-    }
-
-    /// The fused train-mode op where it applies.
-    fn forward_train_kernel(&self, x: &Tensor, train: bool, act: Act) -> Result<Option<Tensor>> {
-        match self.inner.weight_and_bias() {
-            Some((gamma, beta)) if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) => {
+        if let Some((gamma, beta)) = self.inner.weight_and_bias() {
+            if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) {
                 let y = self.forward_train_fused(x, gamma, beta, act)?;
                 self.record(x, &y, false);
-                Ok(Some(y))
+                return Ok(y);
             }
-            _ => Ok(None),
-        }
-    }
-}
-
-impl ModuleT for BatchNorm2d {
-    fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        if let Some(y) = self.forward_train_kernel(x, train, Act::None)? {
-            return Ok(y);
         }
         // The fused kernel reports the statistics it computed; this path has
         // none to hand, so they are computed only when asked.
@@ -106,7 +82,13 @@ impl ModuleT for BatchNorm2d {
         }
         let y = self.inner.forward_t(x, train)?;
         self.record(x, &y, false);
-        Ok(y)
+        finish_unfused(y, act, None)
+    }
+}
+
+impl ModuleT for BatchNorm2d {
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.forward_act(x, train, Act::None)
     }
 }
 
