@@ -102,6 +102,12 @@ pub struct TrainArgs {
     /// epoch_NNN.ema.safetensors beside each checkpoint.
     #[arg(long, value_name = "DECAY")]
     pub ema: Option<f64>,
+    /// Train every BatchNorm layer as it is served: normalise by the running
+    /// statistics of --weights and leave them unchanged (gamma and beta still
+    /// train). For fine-tunes, where batches of a few frames would otherwise
+    /// reset the statistics the network was trained with.
+    #[arg(long)]
+    pub freeze_batchnorm: bool,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -156,6 +162,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
         return Err(Error::invalid("--deploy-views needs --augment full"));
     }
     cfg.deploy_views = a.deploy_views;
+    if a.freeze_batchnorm && a.model.weights.is_none() && a.resume.is_none() {
+        return Err(Error::invalid(
+            "--freeze-batchnorm keeps the running statistics of --weights; \
+             a fresh initialisation has none worth keeping",
+        ));
+    }
+    cfg.freeze_batchnorm = a.freeze_batchnorm;
     cfg.teachers = a
         .teachers
         .iter()

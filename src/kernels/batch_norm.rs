@@ -11,6 +11,10 @@
 //! `dβ = Σ dy`, `dγ = Σ dy x̂`, `dx = γ/σ (dy - dβ/M - x̂ dγ/M)` with `M = N H W`,
 //! `σ = sqrt(var + eps)` and `var` the biased batch variance (as PyTorch).
 //!
+//! Frozen ([`batch_norm_frozen`], `graspd train --freeze-batchnorm`): μ and σ
+//! are the running statistics, constants, so `dx = γ/σ dy` and the two sums
+//! give dβ and dγ as before; no statistics pass.
+//!
 //! The activation that follows (ReLU, GELU) can run inside the same op: the
 //! forward writes `act(y)` and the backward takes `dy = d(act(y)) act'(y)`,
 //! recomputing `y` from `x` in the passes it makes anyway. Unfused, the
@@ -48,6 +52,7 @@ pub fn batch_norm_train(
         eps,
         act,
         stats: stats.clone(),
+        frozen: false,
     };
     let y = x
         .contiguous()?
@@ -60,8 +65,38 @@ pub fn batch_norm_train(
     Ok((y, saved))
 }
 
+/// `act(γ (x - mean) / sqrt(var + eps) + β)` on a CPU f32 `x` `[n, c, h,
+/// w]` with constant statistics `mean` and `var` `[c]` (eval mode's map, or
+/// train mode with frozen statistics); autograd reaches `x`, `gamma`, `beta`.
+pub fn batch_norm_frozen(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    eps: f64,
+    act: Act,
+) -> Result<Tensor> {
+    let stats = BatchStats {
+        mean,
+        var,
+        count: 0,
+    };
+    let op = BatchNormTrain {
+        eps,
+        act,
+        stats: Arc::new(Mutex::new(Some(stats))),
+        frozen: true,
+    };
+    x.contiguous()?
+        .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, op)
+}
+
 struct BatchNormTrain {
     eps: f64,
+    /// The statistics are given (in `stats`) and constant: no statistics
+    /// pass, and the backward has no terms through μ and σ.
+    frozen: bool,
     /// Applied to the normalised output (see the module text).
     act: Act,
     /// Written by the forward pass, read by the backward pass and the caller.
@@ -177,10 +212,24 @@ impl CustomOp3 for BatchNormTrain {
                 beta.len()
             )
         }
-        if n * plane < 2 {
-            candle_core::bail!("batch norm: training needs more than one value per channel")
-        }
-        let stats = channel_stats(x, n, c, plane);
+        let stats = if self.frozen {
+            let given = self.stats.lock().expect("batch-norm statistics lock");
+            let given = given
+                .clone()
+                .ok_or_else(|| candle_core::Error::Msg("batch norm: no statistics".into()))?;
+            if given.mean.len() != c || given.var.len() != c {
+                candle_core::bail!(
+                    "batch norm: {c} channels, statistics of {}",
+                    given.mean.len()
+                )
+            }
+            given
+        } else {
+            if n * plane < 2 {
+                candle_core::bail!("batch norm: training needs more than one value per channel")
+            }
+            channel_stats(x, n, c, plane)
+        };
         let affine = forward_affine(gamma, beta, &stats, self.eps);
         let mut y = vec![0f32; x.len()];
         let act = self.act;
@@ -226,8 +275,17 @@ impl CustomOp3 for BatchNormTrain {
         let coef: Vec<Coef> = (0..gamma.len())
             .map(|ci| {
                 let a = gamma[ci] * inv[ci];
-                let b = -a * inv[ci] * s[1][ci] / m;
                 let (scale, shift) = affine[ci];
+                if self.frozen {
+                    return Coef {
+                        a,
+                        b: 0.0,
+                        k: 0.0,
+                        scale,
+                        shift,
+                    };
+                }
+                let b = -a * inv[ci] * s[1][ci] / m;
                 Coef {
                     a,
                     b,

@@ -7,8 +7,9 @@
 //! Backward passes reuse the same engine (grad input = the adjoint conv,
 //! grad weight = per-tap GEMMs of the gradient against the shifted input).
 //! Training also gets train-mode BatchNorm, with the activation after it, as
-//! one op ([`batch_norm_train`]) instead of candle-nn's chain of broadcast ops
-//! and their adjoints, and max pooling with a backward pass ([`max_pool_train`]).
+//! one op ([`batch_norm_train`]; with frozen statistics [`batch_norm_frozen`])
+//! instead of candle-nn's chain of broadcast ops and their adjoints, and max
+//! pooling with a backward pass ([`max_pool_train`]).
 //!
 //! The kernels serve only CPU f32 tensors; anything else (a CUDA device,
 //! other dtypes, shapes the engine does not plan) takes candle's stock ops.
@@ -38,7 +39,7 @@ use std::sync::{Arc, OnceLock};
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor, D};
 
-pub use batch_norm::{batch_norm_train, BatchStats};
+pub use batch_norm::{batch_norm_frozen, batch_norm_train, BatchStats};
 use buffers::Unfilled;
 pub use cat::cat_channels;
 pub use conv::{ConvParams, ConvTParams};

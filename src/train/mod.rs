@@ -163,6 +163,9 @@ pub struct TrainConfig {
     /// Keep a moving average of the weights with this decay per step and
     /// checkpoint it beside them (`ema.rs`); `None` = no average.
     pub ema: Option<f64>,
+    /// Train with every BatchNorm layer normalising by its running
+    /// statistics and leaving them as loaded (`with_frozen_statistics`).
+    pub freeze_batchnorm: bool,
 }
 
 impl TrainConfig {
@@ -191,6 +194,7 @@ impl TrainConfig {
             init_weights: None,
             progress: false,
             ema: None,
+            freeze_batchnorm: false,
         }
     }
 }

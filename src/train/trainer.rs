@@ -20,7 +20,7 @@ use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
 use crate::error::{Error, Result};
 use crate::map::Map2;
-use crate::model::layers::{dropout_state, set_dropout_seed};
+use crate::model::layers::{dropout_state, set_dropout_seed, with_frozen_statistics};
 use crate::model::{build, GraspNet};
 use crate::postprocess::{detect_grasps, post_process_maps, PixelGrasp, PostConfig};
 use crate::rng::Rng;
@@ -136,7 +136,7 @@ pub fn train(
         })
         .collect();
     let fingerprint = format!(
-        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}",
+        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}",
         spec.id(),
         spec.input_size,
         cfg.batch_size,
@@ -167,6 +167,12 @@ pub fn train(
                 .map(|on| format!(" on datasets {on:?}"))
                 .unwrap_or_default();
             format!(" teachers [{}]{on}", t.join("; "))
+        },
+        // Named only when set, so earlier runs still resume.
+        if cfg.freeze_batchnorm {
+            " batchnorm frozen"
+        } else {
+            ""
         }
     );
     let dropout_seed = rng.next_u64();
@@ -314,7 +320,12 @@ fn run_epochs(
                     .recv()
                     .map_err(|_| Error::invalid("batch preparation thread stopped"))??;
                 let micro = cfg.micro_batch.unwrap_or(cfg.batch_size);
-                let parts = train_step(net, adam, &batch, spec, micro, device)?;
+                let mut step = || train_step(net, adam, &batch, spec, micro, device);
+                let parts = if cfg.freeze_batchnorm {
+                    with_frozen_statistics(step)?
+                } else {
+                    step()?
+                };
                 if let Some(avg) = average {
                     avg.update(varmap)?;
                 }
@@ -376,6 +387,9 @@ fn run_epochs(
             input_geometry: input_geometry(cfg),
             init: init.clone(),
             averaged: None,
+            batchnorm: cfg.freeze_batchnorm.then(|| {
+                "frozen: trained with the running statistics it started from, unchanged".into()
+            }),
             val_accuracy,
             train_loss: Some(record.loss),
         };

@@ -458,6 +458,125 @@ fn batch_norm_layer_forward_act_trains_like_bn_then_activation() {
 }
 
 #[test]
+fn frozen_batch_norm_trains_the_eval_map_and_keeps_its_statistics() {
+    use candle_core::ModuleT;
+    use graspd::model::layers::{with_frozen_statistics, BatchNorm2d};
+    let varmap = candle_nn::VarMap::new();
+    let vb = candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu);
+    let layer = BatchNorm2d::new(vb, 5).unwrap();
+    // Statistics and affine parameters far from the initial 0 / 1, so that
+    // batch statistics and running statistics give different outputs.
+    let set = |name: &str, t: Tensor| {
+        let vars = varmap.data().lock().unwrap();
+        vars[name].set(&t).unwrap();
+    };
+    set("running_mean", (rand(&[5], 801) * 3.0).unwrap());
+    set(
+        "running_var",
+        (rand(&[5], 802).abs().unwrap() + 0.5).unwrap(),
+    );
+    set("weight", rand(&[5], 803));
+    set("bias", rand(&[5], 804));
+    let before: Vec<Vec<f32>> = ["running_mean", "running_var"]
+        .iter()
+        .map(|n| layer_stat(&varmap, n))
+        .collect();
+    let x = Var::from_tensor(&rand(&[2, 5, 6, 7], 805)).unwrap();
+    let r = rand(&[2, 5, 6, 7], 806);
+    let frozen =
+        with_frozen_statistics(|| layer.forward_act(x.as_tensor(), true, Act::Relu)).unwrap();
+    let eval = layer.forward_act(x.as_tensor(), false, Act::Relu).unwrap();
+    assert!(
+        rel_diff(&frozen, &eval) < 1e-6,
+        "frozen train mode is not the eval map"
+    );
+    let batch = layer
+        .forward_t(x.as_tensor(), true)
+        .unwrap()
+        .relu()
+        .unwrap();
+    assert!(
+        rel_diff(&batch, &eval) > 1e-2,
+        "the test statistics do not matter"
+    );
+    // `[n, c]` takes the candle-op path (the kernels serve `[n, c, h, w]`).
+    let flat = rand(&[3, 5], 807);
+    let frozen_flat = with_frozen_statistics(|| layer.forward_t(&flat, true)).unwrap();
+    let eval_flat = layer.forward_t(&flat, false).unwrap();
+    assert!(rel_diff(&frozen_flat, &eval_flat) < 1e-6, "candle-op path");
+    // Only the plain train-mode call above moved the statistics; restore
+    // them and check that a frozen forward and backward leave them alone.
+    set(
+        "running_mean",
+        Tensor::new(before[0].as_slice(), &Device::Cpu).unwrap(),
+    );
+    set(
+        "running_var",
+        Tensor::new(before[1].as_slice(), &Device::Cpu).unwrap(),
+    );
+    let grads = with_frozen_statistics(|| {
+        let y = layer.forward_act(x.as_tensor(), true, Act::Relu).unwrap();
+        (y * &r).unwrap().sum_all().unwrap().backward().unwrap()
+    });
+    for (n, b) in ["running_mean", "running_var"].iter().zip(&before) {
+        assert_eq!(&layer_stat(&varmap, n), b, "{n} changed");
+        let t = varmap.data().lock().unwrap()[*n].as_tensor().clone();
+        assert!(grads.get(&t).is_none(), "{n} got a gradient");
+    }
+    // gamma, beta and the input get the eval map's gradients: by hand,
+    // y = relu(x * s + t) with s = gamma / sqrt(var + eps), t = beta - mean * s.
+    let vars = varmap.data().lock().unwrap();
+    let gamma = vars["weight"].as_tensor().clone();
+    let beta = vars["bias"].as_tensor().clone();
+    drop(vars);
+    let dev = &Device::Cpu;
+    let mean = Tensor::new(before[0].as_slice(), dev)
+        .unwrap()
+        .reshape((1, 5, 1, 1))
+        .unwrap();
+    let std = (Tensor::new(before[1].as_slice(), dev).unwrap() + 1e-5)
+        .unwrap()
+        .sqrt()
+        .unwrap();
+    let std = std.reshape((1, 5, 1, 1)).unwrap();
+    let xhat = x
+        .as_tensor()
+        .broadcast_sub(&mean)
+        .unwrap()
+        .broadcast_div(&std)
+        .unwrap();
+    let s4 = gamma.reshape((1, 5, 1, 1)).unwrap().div(&std).unwrap();
+    let on = eval
+        .gt(0f64)
+        .unwrap()
+        .to_dtype(candle_core::DType::F32)
+        .unwrap();
+    let dy = (&r * &on).unwrap();
+    let dx = dy.broadcast_mul(&s4).unwrap();
+    assert!(
+        rel_diff(grads.get(x.as_tensor()).unwrap(), &dx) < 1e-5,
+        "input gradient"
+    );
+    let dbeta = dy.sum((0, 2, 3)).unwrap();
+    assert!(
+        rel_diff(grads.get(&beta).unwrap(), &dbeta) < 1e-5,
+        "beta gradient"
+    );
+    let dgamma = (dy * xhat).unwrap().sum((0, 2, 3)).unwrap();
+    assert!(
+        rel_diff(grads.get(&gamma).unwrap(), &dgamma) < 1e-5,
+        "gamma gradient"
+    );
+}
+
+fn layer_stat(varmap: &candle_nn::VarMap, name: &str) -> Vec<f32> {
+    varmap.data().lock().unwrap()[name]
+        .as_tensor()
+        .to_vec1()
+        .unwrap()
+}
+
+#[test]
 fn conv_on_a_plain_input_leaves_it_without_a_gradient() {
     // A network's first conv: its input is data, so no adjoint conv runs for
     // it, and the weight and bias gradients are those of a tracked input.

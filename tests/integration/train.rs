@@ -426,6 +426,52 @@ fn cli_train_end_to_end() {
 }
 
 #[test]
+fn frozen_batch_norm_fine_tunes_keep_the_starting_statistics() {
+    // GR-ConvNet3 has BatchNorm: a fine-tune with `freeze_batchnorm` trains
+    // its weights and leaves every running statistic as loaded; the same
+    // fine-tune without it moves them.
+    let spec = small_spec(Arch::GrConvNet3, 32);
+    let data = source(8, 40, 40, Pipeline::Cornell);
+    let start = common::temp_dir("train", "frozen-start");
+    let mut cfg = config(spec.clone(), &start);
+    cfg.epochs = 1;
+    cfg.split = SplitKind::All;
+    train(&cfg, &data, &Device::Cpu).unwrap();
+    let init = start.join("last.safetensors");
+    let fine_tune = |frozen: bool, name: &str| {
+        let out = common::temp_dir("train", name);
+        let mut cfg = config(spec.clone(), &out);
+        cfg.epochs = 1;
+        cfg.split = SplitKind::All;
+        cfg.seed = 5;
+        cfg.init_weights = Some(init.clone());
+        cfg.freeze_batchnorm = frozen;
+        train(&cfg, &data, &Device::Cpu).unwrap();
+        (weights(&out.join("last.safetensors")), out)
+    };
+    let w0 = weights(&init);
+    let (frozen, frozen_dir) = fine_tune(true, "frozen");
+    let (plain, _) = fine_tune(false, "frozen-not");
+    let moved = |w: &HashMap<String, Tensor>, running: bool| {
+        w0.iter()
+            .filter(|(k, _)| k.contains("running_") == running && !k.contains("num_batches"))
+            .map(|(k, t)| graspd::model::max_abs_diff(t, &w[k]).unwrap())
+            .fold(0.0, f32::max)
+    };
+    let (fs, fw, ps) = (
+        moved(&frozen, true),
+        moved(&frozen, false),
+        moved(&plain, true),
+    );
+    println!("frozen: statistics moved {fs:e}, weights {fw:e}; not frozen: statistics {ps:e}");
+    assert_eq!(fs, 0.0, "frozen statistics moved");
+    assert!(fw > 1e-6, "the frozen fine-tune trained nothing");
+    assert!(ps > 1e-4, "the plain fine-tune left the statistics");
+    let card = std::fs::read_to_string(frozen_dir.join("epoch_001.card.toml")).unwrap();
+    assert!(card.contains("batchnorm = \"frozen"), "{card}");
+}
+
+#[test]
 fn micro_batches_sum_to_the_whole_batch() {
     // GG-CNN2 has no BatchNorm, so slicing the batch changes only the order of
     // floating-point sums.

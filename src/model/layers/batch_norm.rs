@@ -1,6 +1,6 @@
 //! BatchNorm2d with PyTorch key names, recorded for `model-info`.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 
 use candle_core::{DType, ModuleT, Result, Tensor, Var};
 use candle_nn::{BatchNormConfig, VarBuilder};
@@ -68,6 +68,11 @@ impl BatchNorm2d {
     /// the BatchNorm op (one autograd node, see `kernels::batch_norm_train`);
     /// elsewhere it follows as its own op.
     pub fn forward_act(&self, x: &Tensor, train: bool, act: Act) -> Result<Tensor> {
+        if train && frozen() {
+            let y = self.forward_frozen(x, act)?;
+            self.record(x, &y, false);
+            return Ok(y);
+        }
         if let Some((gamma, beta)) = self.inner.weight_and_bias() {
             if train && x.rank() == 4 && kernels::serves(&[x, gamma, beta]) {
                 let y = self.forward_train_fused(x, gamma, beta, act)?;
@@ -86,6 +91,39 @@ impl BatchNorm2d {
     }
 }
 
+impl BatchNorm2d {
+    /// `act(bn(x))` in train mode under [`with_frozen_statistics`]: the
+    /// eval-mode map `x * scale + shift`, `scale = gamma / sqrt(running_var +
+    /// eps)`, `shift = beta - running_mean * scale`, with the gradient to
+    /// gamma, beta and the input (one kernel op, or candle ops where the
+    /// kernels do not serve). The running statistics are detached: neither
+    /// trained nor updated.
+    fn forward_frozen(&self, x: &Tensor, act: Act) -> Result<Tensor> {
+        let Some((gamma, beta)) = self.inner.weight_and_bias() else {
+            return finish_unfused(self.inner.forward_t(x, false)?, act, None);
+        };
+        let mean = self.inner.running_mean().detach();
+        let var = self.inner.running_var().detach();
+        if x.rank() == 4 && kernels::serves(&[x, gamma, beta, &mean, &var]) {
+            let (mean, var) = (mean.to_vec1()?, var.to_vec1()?);
+            return kernels::batch_norm_frozen(x, gamma, beta, mean, var, self.inner.eps(), act);
+        }
+        let c = self.channels;
+        let inv_std = (var + self.inner.eps())?.sqrt()?.recip()?;
+        let scale = gamma.mul(&inv_std)?;
+        let shift = beta.sub(&mean.mul(&scale)?)?;
+        let shape = if x.rank() == 4 {
+            vec![1, c, 1, 1]
+        } else {
+            vec![1, c]
+        };
+        let y = x
+            .broadcast_mul(&scale.reshape(shape.as_slice())?)?
+            .broadcast_add(&shift.reshape(shape.as_slice())?)?;
+        finish_unfused(y, act, None)
+    }
+}
+
 impl ModuleT for BatchNorm2d {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         self.forward_act(x, train, Act::None)
@@ -95,6 +133,34 @@ impl ModuleT for BatchNorm2d {
 thread_local! {
     // Set while `collect_batch_statistics` runs a forward on this thread.
     static COLLECTOR: RefCell<Option<Vec<(String, BatchStats)>>> = const { RefCell::new(None) };
+}
+
+thread_local! {
+    // Set while `with_frozen_statistics` runs on this thread.
+    static FROZEN: Cell<bool> = const { Cell::new(false) };
+}
+
+fn frozen() -> bool {
+    FROZEN.with(|f| f.get())
+}
+
+/// Runs `f` (a train-mode forward and its backward, on this thread) with
+/// every BatchNorm2d normalising by its running statistics and leaving them
+/// as they are: gamma and beta still train, dropout and the rest of train
+/// mode are unchanged. The network then trains as it is served, and small
+/// batches no longer set its statistics (`graspd train --freeze-batchnorm`:
+/// a fine-tune at batch 4 otherwise moves every layer's statistics towards
+/// its last few batches, which `models/checkpoints/README.md` found the
+/// default very sensitive to).
+pub fn with_frozen_statistics<T>(f: impl FnOnce() -> T) -> T {
+    struct Reset(bool);
+    impl Drop for Reset {
+        fn drop(&mut self) {
+            FROZEN.with(|c| c.set(self.0));
+        }
+    }
+    let _reset = Reset(FROZEN.with(|c| c.replace(true)));
+    f()
 }
 
 fn collecting() -> bool {

@@ -9,7 +9,7 @@ mod conv;
 mod conv_transpose;
 mod ops;
 
-pub use batch_norm::{collect_batch_statistics, BatchNorm2d};
+pub use batch_norm::{collect_batch_statistics, with_frozen_statistics, BatchNorm2d};
 pub use conv::{forward_stacked, forward_summed, Conv2d, ConvSpec};
 pub use conv_transpose::{ConvTranspose2d, ConvTransposeSpec};
 pub use ops::{
