@@ -95,32 +95,21 @@ impl BatchNorm2d {
     /// `act(bn(x))` in train mode under [`with_frozen_statistics`]: the
     /// eval-mode map `x * scale + shift`, `scale = gamma / sqrt(running_var +
     /// eps)`, `shift = beta - running_mean * scale`, with the gradient to
-    /// gamma, beta and the input (one kernel op, or candle ops where the
-    /// kernels do not serve). The running statistics are detached: neither
+    /// gamma, beta and the input (one kernel op, or candle-nn's eval mode
+    /// where the kernels do not serve). The running statistics are neither
     /// trained nor updated.
     fn forward_frozen(&self, x: &Tensor, act: Act) -> Result<Tensor> {
-        let Some((gamma, beta)) = self.inner.weight_and_bias() else {
-            return finish_unfused(self.inner.forward_t(x, false)?, act, None);
-        };
-        let mean = self.inner.running_mean().detach();
-        let var = self.inner.running_var().detach();
-        if x.rank() == 4 && kernels::serves(&[x, gamma, beta, &mean, &var]) {
-            let (mean, var) = (mean.to_vec1()?, var.to_vec1()?);
-            return kernels::batch_norm_frozen(x, gamma, beta, mean, var, self.inner.eps(), act);
+        if let Some((gamma, beta)) = self.inner.weight_and_bias() {
+            if x.rank() == 4 && kernels::serves(&[x, gamma, beta]) {
+                let mean = self.inner.running_mean().to_vec1()?;
+                let var = self.inner.running_var().to_vec1()?;
+                let eps = self.inner.eps();
+                return kernels::batch_norm_frozen(x, gamma, beta, mean, var, eps, act);
+            }
         }
-        let c = self.channels;
-        let inv_std = (var + self.inner.eps())?.sqrt()?.recip()?;
-        let scale = gamma.mul(&inv_std)?;
-        let shift = beta.sub(&mean.mul(&scale)?)?;
-        let shape = if x.rank() == 4 {
-            vec![1, c, 1, 1]
-        } else {
-            vec![1, c]
-        };
-        let y = x
-            .broadcast_mul(&scale.reshape(shape.as_slice())?)?
-            .broadcast_add(&shift.reshape(shape.as_slice())?)?;
-        finish_unfused(y, act, None)
+        // Elsewhere candle-nn's eval map: its autograd reaches the running
+        // statistics too, but Adam skips them (buffers) and nothing sets them.
+        finish_unfused(self.inner.forward_t(x, false)?, act, None)
     }
 }
 
