@@ -46,6 +46,10 @@ pub struct DetectArgs {
     /// Rectangle non-maximum suppression IoU (off by default).
     #[arg(long)]
     pub nms_iou: Option<f32>,
+    /// What the angle Gaussian smooths: vector (the default: the cos 2θ and
+    /// sin 2θ maps) or angle (the reference code's: the angle map itself).
+    #[arg(long, value_enum)]
+    pub angle_smoothing: Option<crate::postprocess::AngleSmoothing>,
     #[arg(long, value_enum, default_value = "json")]
     pub format: Format,
 }
@@ -104,6 +108,9 @@ pub fn run(a: DetectArgs) -> Result<()> {
     post.top_k = a.top_k;
     post.min_quality = a.min_quality;
     post.nms_iou = a.nms_iou;
+    if let Some(s) = a.angle_smoothing {
+        post.angle_smoothing = s;
+    }
     let res = detector.detect(&frame, &geometry, &post, camera.as_ref())?;
     let out = DetectOutput::new(&card, spec.id(), width, height, &res);
     match a.format {

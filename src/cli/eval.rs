@@ -46,6 +46,10 @@ pub struct EvalArgs {
     /// Write an overlay PNG of every failed image here (GT green, prediction red).
     #[arg(long)]
     pub save_failures: Option<PathBuf>,
+    /// What the angle Gaussian smooths: angle (the reference: the angle map)
+    /// or vector (the cos 2θ and sin 2θ maps). Default: the service's.
+    #[arg(long, value_enum)]
+    pub angle_smoothing: Option<crate::postprocess::AngleSmoothing>,
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -91,6 +95,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         top_k: a.top_k,
         batch: a.batch.max(1),
         view,
+        angle_smoothing: a.angle_smoothing,
     };
     let tty = std::io::stderr().is_terminal();
     let n = indices.len();

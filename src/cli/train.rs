@@ -108,6 +108,12 @@ pub struct TrainArgs {
     /// reset the statistics the network was trained with.
     #[arg(long)]
     pub freeze_batchnorm: bool,
+    /// Add a top-1 term to the loss: the cross-entropy between the softmax
+    /// of the predicted pos map over all pixels and the labelled pos map
+    /// normalised to sum 1, times WEIGHT (`WEIGHT[:TEMPERATURE]`, default
+    /// temperature 0.1). Labelled frames only.
+    #[arg(long, value_name = "WEIGHT[:TEMPERATURE]")]
+    pub peak_loss: Option<String>,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -169,6 +175,12 @@ pub fn run(a: TrainArgs) -> Result<()> {
         ));
     }
     cfg.freeze_batchnorm = a.freeze_batchnorm;
+    cfg.peak_loss = a
+        .peak_loss
+        .as_deref()
+        .map(str::parse)
+        .transpose()
+        .map_err(Error::invalid)?;
     cfg.teachers = a
         .teachers
         .iter()

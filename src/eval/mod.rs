@@ -32,6 +32,8 @@ pub struct EvalConfig {
     /// A camera's view in place of the protocol's (`--camera`: its `roi`, as
     /// `graspd serve` would place it); deploy and full only.
     pub view: Option<InputGeometry>,
+    /// The angle smoothing in place of the model's default (`--angle-smoothing`).
+    pub angle_smoothing: Option<crate::postprocess::AngleSmoothing>,
 }
 
 impl Default for EvalConfig {
@@ -41,6 +43,7 @@ impl Default for EvalConfig {
             top_k: 1,
             batch: 4,
             view: None,
+            angle_smoothing: None,
         }
     }
 }
@@ -185,6 +188,9 @@ pub fn evaluate(
     post.top_k = cfg.top_k.max(1);
     post.nms_iou = None;
     post.min_quality = None;
+    if let Some(s) = cfg.angle_smoothing {
+        post.angle_smoothing = s;
+    }
     let mut images = Vec::with_capacity(indices.len());
     let mut skipped = Vec::new();
     for chunk in indices.chunks(cfg.batch.max(1)) {

@@ -1,5 +1,8 @@
 //! Post-processing settings. The defaults are the reference code's constants
-//! (ggcnn / robotic-grasping `post_process_output` + `detect_grasps`).
+//! (ggcnn / robotic-grasping `post_process_output` + `detect_grasps`) except
+//! for what the angle Gaussian smooths (`AngleSmoothing`): the reference's
+//! choice turns vertical grasps horizontal, so the service does not copy it;
+//! [`PostConfig::reference`] is the reference exactly, for parity checks.
 
 use serde::{Deserialize, Serialize};
 
@@ -32,6 +35,22 @@ pub struct PostConfig {
     pub jaw_ratio: f32,
     /// Drop grasps whose quality is below this.
     pub min_quality: Option<f32>,
+    /// What the angle Gaussian (`angle_sigma`) smooths.
+    pub angle_smoothing: AngleSmoothing,
+}
+
+/// What the angle map's Gaussian smooths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum AngleSmoothing {
+    /// The reference's: the angle map `atan2(sin 2θ, cos 2θ) / 2` itself.
+    /// Across the ±90° wrap (a vertical grasp, where sin 2θ changes sign from
+    /// pixel to pixel) it averages +89° and -89° to about 0°, a horizontal
+    /// grasp across the object.
+    Angle,
+    /// The `cos 2θ` and `sin 2θ` maps, the angle taken after: the same blur
+    /// away from the wrap, and a vertical grasp stays vertical. The default.
+    Vector,
 }
 
 impl Default for PostConfig {
@@ -49,6 +68,17 @@ impl Default for PostConfig {
             nms_iou: None,
             jaw_ratio: 0.5,
             min_quality: None,
+            angle_smoothing: AngleSmoothing::Vector,
+        }
+    }
+}
+
+impl PostConfig {
+    /// The reference code's post-processing exactly (parity with its grasps).
+    pub fn reference() -> Self {
+        PostConfig {
+            angle_smoothing: AngleSmoothing::Angle,
+            ..PostConfig::default()
         }
     }
 }

@@ -13,7 +13,7 @@ pub mod peaks;
 #[cfg(test)]
 mod test_support;
 
-pub use config::PostConfig;
+pub use config::{AngleSmoothing, PostConfig};
 pub use gaussian::gaussian_filter;
 pub use grasp::{normalize_angle, PixelGrasp};
 pub use peaks::peak_local_max;
@@ -85,11 +85,18 @@ pub fn post_process_maps(
     cfg.validate()?;
     same_shape("post-processing (pos, cos)", pos, cos)?;
     same_shape("post-processing (pos, width)", pos, width)?;
-    let angle = angle_map(cos, sin)?;
+    let (sigma, truncate) = (cfg.angle_sigma, cfg.truncate);
+    let angle = match cfg.angle_smoothing {
+        AngleSmoothing::Angle => gaussian_filter(&angle_map(cos, sin)?, sigma, truncate)?,
+        AngleSmoothing::Vector => angle_map(
+            &gaussian_filter(cos, sigma, truncate)?,
+            &gaussian_filter(sin, sigma, truncate)?,
+        )?,
+    };
     let width_px = scaled_width_map(width, cfg.width_scale);
     Ok(PostMaps {
         q: gaussian_filter(pos, cfg.q_sigma, cfg.truncate)?,
-        angle: gaussian_filter(&angle, cfg.angle_sigma, cfg.truncate)?,
+        angle,
         width: gaussian_filter(&width_px, cfg.width_sigma, cfg.truncate)?,
     })
 }
@@ -151,6 +158,58 @@ mod tests {
             m.set(r, c, v);
         }
         m
+    }
+
+    /// A 32 x 32 field of one grasp angle per pixel, as cos 2θ and sin 2θ.
+    fn angle_field(angle_at: impl Fn(usize, usize) -> f32) -> (Map2, Map2) {
+        let n = 32;
+        let a: Vec<f32> = (0..n * n).map(|i| angle_at(i / n, i % n)).collect();
+        (
+            Map2::new(n, n, a.iter().map(|t| (2.0 * t).cos()).collect()),
+            Map2::new(n, n, a.iter().map(|t| (2.0 * t).sin()).collect()),
+        )
+    }
+
+    fn smoothed_angle(cos: &Map2, sin: &Map2, s: AngleSmoothing) -> f32 {
+        let q = Map2::filled(32, 32, 0.5);
+        let cfg = PostConfig {
+            angle_smoothing: s,
+            ..PostConfig::default()
+        };
+        let maps = post_process_maps(&q, cos, sin, &q, &cfg).unwrap();
+        maps.angle.get(16, 16)
+    }
+
+    #[test]
+    fn vector_smoothing_keeps_a_vertical_grasp_vertical_where_the_reference_turns_it() {
+        // A vertical grasp whose angle wobbles by 3 degrees either side of 90:
+        // the angle map alternates between about +87 and -87 degrees.
+        let wobble = 3f32.to_radians();
+        let (cos, sin) = angle_field(|r, c| {
+            std::f32::consts::FRAC_PI_2 + if (r + c) % 2 == 0 { wobble } else { -wobble }
+        });
+        let reference = smoothed_angle(&cos, &sin, AngleSmoothing::Angle);
+        let vector = smoothed_angle(&cos, &sin, AngleSmoothing::Vector);
+        assert!(
+            reference.abs().to_degrees() < 10.0,
+            "{}",
+            reference.to_degrees()
+        );
+        assert!(vector.abs().to_degrees() > 89.0, "{}", vector.to_degrees());
+        // Away from the wrap both give the field's angle.
+        let (cos, sin) = angle_field(|_, c| (20.0 + c as f32 * 0.1).to_radians());
+        for s in [AngleSmoothing::Angle, AngleSmoothing::Vector] {
+            let a = smoothed_angle(&cos, &sin, s).to_degrees();
+            assert!((a - 21.6).abs() < 0.05, "{s:?}: {a}");
+        }
+        assert_eq!(
+            PostConfig::default().angle_smoothing,
+            AngleSmoothing::Vector
+        );
+        assert_eq!(
+            PostConfig::reference().angle_smoothing,
+            AngleSmoothing::Angle
+        );
     }
 
     #[test]

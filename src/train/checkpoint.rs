@@ -63,6 +63,9 @@ pub struct Provenance {
     /// Set on the `--ema` files: how these weights were averaged.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub averaged: Option<String>,
+    /// The top-1 term beside the map loss (`--peak-loss`), when there was one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_loss: Option<String>,
     /// Set when BatchNorm was frozen (`--freeze-batchnorm`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batchnorm: Option<String>,

@@ -166,6 +166,9 @@ pub struct TrainConfig {
     /// Train with every BatchNorm layer normalising by its running
     /// statistics and leaving them as loaded (`with_frozen_statistics`).
     pub freeze_batchnorm: bool,
+    /// A top-1 term beside the map loss (`step::PeakLoss`); `None` = the
+    /// paper's loss.
+    pub peak_loss: Option<step::PeakLoss>,
 }
 
 impl TrainConfig {
@@ -195,6 +198,7 @@ impl TrainConfig {
             progress: false,
             ema: None,
             freeze_batchnorm: false,
+            peak_loss: None,
         }
     }
 }

@@ -27,20 +27,24 @@ pub struct EpochRecord {
     /// Mean of the weighted teacher terms (included in `loss`), when distilling.
     #[serde(default)]
     pub loss_teacher: Option<f64>,
+    /// Mean of the weighted top-1 term as a KL (`--peak-loss`; its
+    /// cross-entropy, which differs by a constant, is what is in `loss`).
+    #[serde(default)]
+    pub loss_peak: Option<f64>,
     pub val_accuracy: Option<f64>,
     /// Wall time of the epoch (training and validation).
     pub seconds: f64,
 }
 
 pub const CSV_HEADER: &str =
-    "epoch,step,lr,loss_pos,loss_cos,loss_sin,loss_width,loss,val_accuracy,seconds,loss_teacher";
+    "epoch,step,lr,loss_pos,loss_cos,loss_sin,loss_width,loss,val_accuracy,seconds,loss_teacher,loss_peak";
 
 pub fn write_csv(path: &Path, history: &[EpochRecord]) -> Result<()> {
     let mut s = String::from(CSV_HEADER);
     s.push('\n');
     for r in history {
         s.push_str(&format!(
-            "{},{},{:.6e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.2},{}\n",
+            "{},{},{:.6e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.2},{},{}\n",
             r.epoch,
             r.step,
             r.lr,
@@ -55,7 +59,8 @@ pub fn write_csv(path: &Path, history: &[EpochRecord]) -> Result<()> {
             r.seconds,
             r.loss_teacher
                 .map(|t| format!("{t:.6}"))
-                .unwrap_or_default()
+                .unwrap_or_default(),
+            r.loss_peak.map(|t| format!("{t:.6}")).unwrap_or_default()
         ));
     }
     std::fs::write(path, s).map_err(|e| Error::io(path, e))
@@ -131,8 +136,12 @@ impl Progress {
             .val_accuracy
             .map(|a| format!(" val accuracy {:.2}%", 100.0 * a))
             .unwrap_or_default();
+        let extra: String = [("teacher", r.loss_teacher), ("peak", r.loss_peak)]
+            .iter()
+            .filter_map(|(name, v)| v.map(|v| format!(" {name} {v:.4}")))
+            .collect();
         eprintln!(
-            "\repoch {} done: loss {:.4} (pos {:.4} cos {:.4} sin {:.4} width {:.4}){acc} in {:.1} s",
+            "\repoch {} done: loss {:.4} (pos {:.4} cos {:.4} sin {:.4} width {:.4}{extra}){acc} in {:.1} s",
             r.epoch, r.loss, r.loss_pos, r.loss_cos, r.loss_sin, r.loss_width, r.seconds
         );
     }

@@ -21,6 +21,52 @@ pub struct Batch {
     pub labelled: Vec<bool>,
     /// Each teacher's soft targets and the frames they cover.
     pub teachers: Vec<SoftTargets>,
+    /// The top-1 term (`--peak-loss`), when the run has one.
+    pub peak: Option<PeakLoss>,
+}
+
+/// The top-1 term: a cross-entropy between the softmax of the predicted pos
+/// map over all pixels (at `temperature`) and the ground-truth pos map
+/// normalised to sum 1, on the labelled frames that have a grasp.
+///
+/// Why: the smooth-L1 map loss is a mean over ~50 k pixels, and runs 20-23
+/// showed it falling while top-1 success fell; serving takes the arg-max of
+/// the pos map, which this term ranks directly (it raises the pos map on the
+/// labelled grasps and lowers it wherever the current peak lies elsewhere).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PeakLoss {
+    pub weight: f32,
+    pub temperature: f32,
+}
+
+impl std::str::FromStr for PeakLoss {
+    type Err = String;
+    /// `WEIGHT` or `WEIGHT:TEMPERATURE` (default temperature 0.1).
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let (w, t) = s.split_once(':').unwrap_or((s, "0.1"));
+        let num = |v: &str, what: &str| -> std::result::Result<f32, String> {
+            match v.trim().parse::<f32>() {
+                Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+                _ => Err(format!(
+                    "--peak-loss {s}: the {what} must be a positive number"
+                )),
+            }
+        };
+        Ok(PeakLoss {
+            weight: num(w, "weight")?,
+            temperature: num(t, "temperature")?,
+        })
+    }
+}
+
+impl std::fmt::Display for PeakLoss {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "pos-map softmax cross-entropy, weight {}, temperature {}",
+            self.weight, self.temperature
+        )
+    }
 }
 
 /// One teacher's part of a batch.
@@ -47,6 +93,7 @@ impl Batch {
             rects: vec![Vec::new(); n],
             labelled: vec![true; n],
             teachers: Vec::new(),
+            peak: None,
         }
     }
 }
@@ -58,6 +105,9 @@ pub struct StepLoss {
     pub terms: [f64; 4],
     /// The weighted teacher terms, summed.
     pub teacher: f64,
+    /// The weighted top-1 term, as a KL divergence (the cross-entropy less
+    /// the target's entropy, which has no gradient), so 0 is a perfect fit.
+    pub peak: f64,
 }
 
 /// Smooth-L1 (Huber, beta 1), mean over all elements, as `F.smooth_l1_loss`.
@@ -73,6 +123,50 @@ fn smooth_l1_weighted(pred: &Tensor, target: &Tensor, w: &Tensor) -> CResult<Ten
     let q = a.minimum(1f64)?;
     let per_frame = ((q.sqr()? * 0.5)? + (a - &q)?)?.flatten_from(1)?.mean(1)?;
     (per_frame * w)?.sum_all()
+}
+
+/// The top-1 term of `[n, 1, S, S]` pos maps against the ground-truth pos
+/// targets (host planes, `[n, S, S]`), weighted per frame by `w`; frames of
+/// weight 0 or with no grasp pixel are left out. Returns the term to add to
+/// the loss and the targets' weighted entropy (to report it as a KL).
+fn peak_term(
+    pred_pos: &Tensor,
+    target: &[f32],
+    w: &[f32],
+    temperature: f32,
+    device: &Device,
+) -> CResult<Option<(Tensor, f64)>> {
+    let n = w.len();
+    let plane = target.len() / n.max(1);
+    let mut q = vec![0f32; target.len()];
+    let mut fw = vec![0f32; n];
+    let mut entropy = 0f64;
+    for i in 0..n {
+        let t = &target[i * plane..(i + 1) * plane];
+        let sum: f64 = t.iter().map(|&v| v.max(0.0) as f64).sum();
+        if w[i] <= 0.0 || sum <= 0.0 {
+            continue;
+        }
+        fw[i] = w[i];
+        let mut h = 0f64;
+        for (d, &v) in q[i * plane..(i + 1) * plane].iter_mut().zip(t) {
+            let p = v.max(0.0) as f64 / sum;
+            *d = p as f32;
+            if p > 0.0 {
+                h -= p * p.ln();
+            }
+        }
+        entropy += w[i] as f64 * h;
+    }
+    if fw.iter().all(|&v| v == 0.0) {
+        return Ok(None);
+    }
+    let logits = (pred_pos.flatten_from(1)? / temperature as f64)?;
+    let log_p = candle_nn::ops::log_softmax(&logits, 1)?;
+    let q = Tensor::from_vec(q, (n, plane), device)?;
+    let ce = (q * log_p)?.sum(1)?.neg()?;
+    let fw = Tensor::from_vec(fw, n, device)?;
+    Ok(Some(((ce * fw)?.sum_all()?, entropy)))
 }
 
 /// Forward, the loss, backward, Adam step; returns what the loss was made of.
@@ -142,6 +236,19 @@ pub fn train_step(
             add(t)?;
             *v += scalar(t)?;
         }
+        if let (Some(peak), true) = (b.peak, labelled_total > 0) {
+            let w: Vec<f32> = labelled
+                .iter()
+                .map(|&l| if l { 1.0 / labelled_total as f32 } else { 0.0 })
+                .collect();
+            let target = &b.maps[0][lo * plane..(lo + n) * plane];
+            if let Some((ce, entropy)) = peak_term(&out.pos, target, &w, peak.temperature, device)?
+            {
+                let term = (ce * peak.weight as f64)?;
+                vals.peak += scalar(&term)? - peak.weight as f64 * entropy;
+                add(&term)?;
+            }
+        }
         for t in &b.teachers {
             let covers = |i: usize| t.covers.get(i).copied().unwrap_or(true);
             let total = (0..b.n).filter(|&i| covers(i)).count();
@@ -180,4 +287,84 @@ pub fn train_step(
         adam.step(&g)?;
     }
     Ok(vals)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pos(values: &[f32], n: usize, s: usize) -> Tensor {
+        Tensor::from_slice(values, (n, 1, s, s), &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn peak_term_is_the_softmax_cross_entropy_against_the_normalised_pos_map() {
+        // logits 2, 5, 1, 0 at temperature 0.1; the target splits its mass
+        // over pixels 1 and 2, so CE = logsumexp - (5 + 1) / 2, entropy ln 2.
+        let p = pos(&[0.2, 0.5, 0.1, 0.0], 1, 2);
+        let (ce, h) = peak_term(&p, &[0.0, 1.0, 1.0, 0.0], &[1.0], 0.1, &Device::Cpu)
+            .unwrap()
+            .unwrap();
+        let lse = [2f64, 5.0, 1.0, 0.0]
+            .iter()
+            .map(|v| v.exp())
+            .sum::<f64>()
+            .ln();
+        let ce = ce.to_scalar::<f32>().unwrap() as f64;
+        assert!((ce - (lse - 3.0)).abs() < 1e-5, "{ce} vs {}", lse - 3.0);
+        assert!((h - 2f64.ln()).abs() < 1e-9, "{h}");
+        assert!(ce - h > 0.0);
+    }
+
+    #[test]
+    fn peak_term_leaves_out_frames_without_weight_or_grasp_pixels() {
+        let one = [0.2, 0.5, 0.1, 0.0];
+        let target = [0.0, 1.0, 1.0, 0.0];
+        let alone = peak_term(&pos(&one, 1, 2), &target, &[1.0], 0.1, &Device::Cpu)
+            .unwrap()
+            .unwrap();
+        let alone = alone.0.to_scalar::<f32>().unwrap();
+        let two: Vec<f32> = one.iter().chain(&[0.9, 0.0, 0.0, 0.0]).copied().collect();
+        // Frame 1: weight 0; then weighted but with an empty target.
+        for (t1, w1) in [([0.0, 0.0, 0.0, 1.0], 0.0), ([0.0; 4], 1.0)] {
+            let t: Vec<f32> = target.iter().chain(&t1).copied().collect();
+            let (ce, _) = peak_term(&pos(&two, 2, 2), &t, &[1.0, w1], 0.1, &Device::Cpu)
+                .unwrap()
+                .unwrap();
+            assert!((ce.to_scalar::<f32>().unwrap() - alone).abs() < 1e-6);
+        }
+        let none = peak_term(&pos(&one, 1, 2), &[0.0; 4], &[1.0], 0.1, &Device::Cpu).unwrap();
+        assert!(none.is_none());
+    }
+
+    #[test]
+    fn peak_term_gradient_raises_the_labelled_pixels_and_lowers_the_wrong_peak() {
+        let v = candle_core::Var::from_tensor(&pos(&[0.2, 0.5, 0.1, 0.0], 1, 2)).unwrap();
+        let (ce, _) = peak_term(
+            v.as_tensor(),
+            &[0.0, 1.0, 1.0, 0.0],
+            &[1.0],
+            0.1,
+            &Device::Cpu,
+        )
+        .unwrap()
+        .unwrap();
+        let g = ce.backward().unwrap();
+        let g: Vec<f32> = g.get(&v).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        // Descent goes against the gradient: pixel 2 (labelled, low) up,
+        // pixel 0 (unlabelled, above pixel 2) down; the gradient sums to 0.
+        assert!(g[2] < 0.0 && g[0] > 0.0, "{g:?}");
+        assert!(g.iter().sum::<f32>().abs() < 1e-5, "{g:?}");
+    }
+
+    #[test]
+    fn peak_loss_parses_weight_and_optional_temperature() {
+        let p: PeakLoss = "0.01".parse().unwrap();
+        assert_eq!((p.weight, p.temperature), (0.01, 0.1));
+        let p: PeakLoss = "0.5:0.05".parse().unwrap();
+        assert_eq!((p.weight, p.temperature), (0.5, 0.05));
+        for bad in ["", "0", "-1", "x", "1:0", "1:nan"] {
+            assert!(bad.parse::<PeakLoss>().is_err(), "{bad}");
+        }
+    }
 }

@@ -14,7 +14,7 @@ use super::augment::{prepare, Aug, Draw, Recipe};
 use super::checkpoint::{self, Provenance, RunState};
 use super::ema::WeightAverage;
 use super::report::{self, EpochRecord, Progress};
-use super::step::{train_step, Batch, SoftTargets};
+use super::step::{train_step, Batch, PeakLoss, SoftTargets};
 use super::teacher::Teacher;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
@@ -295,6 +295,7 @@ fn run_epochs(
         let steps = batches.len();
         let mut sums = [0f64; 4];
         let mut teacher_sum = 0f64;
+        let mut peak_sum = 0f64;
         let step_clock = Instant::now();
         std::thread::scope(|scope| -> Result<()> {
             let (tx, rx) = sync_channel::<Result<Batch>>(1);
@@ -308,6 +309,7 @@ fn run_epochs(
                             spec,
                             teachers,
                             cfg.distill_on.as_deref(),
+                            cfg.peak_loss,
                         ))
                         .is_err()
                     {
@@ -333,8 +335,10 @@ fn run_epochs(
                     *s += p;
                 }
                 teacher_sum += parts.teacher;
+                peak_sum += parts.peak;
                 state.step = adam.step_count();
-                let total: f64 = (sums.iter().sum::<f64>() + teacher_sum) / (i + 1) as f64;
+                let total: f64 =
+                    (sums.iter().sum::<f64>() + teacher_sum + peak_sum) / (i + 1) as f64;
                 progress.step(epoch + 1, cfg.epochs, i + 1, steps, total, lr);
             }
             Ok(())
@@ -354,8 +358,9 @@ fn run_epochs(
             loss_cos: m[1],
             loss_sin: m[2],
             loss_width: m[3],
-            loss: m.iter().sum::<f64>() + teacher_sum / steps as f64,
+            loss: m.iter().sum::<f64>() + (teacher_sum + peak_sum) / steps as f64,
             loss_teacher: (!teachers.is_empty()).then(|| teacher_sum / steps as f64),
+            loss_peak: cfg.peak_loss.map(|_| peak_sum / steps as f64),
             val_accuracy,
             seconds: started.elapsed().as_secs_f64(),
         };
@@ -387,6 +392,7 @@ fn run_epochs(
             input_geometry: input_geometry(cfg),
             init: init.clone(),
             averaged: None,
+            peak_loss: cfg.peak_loss.map(|p| p.to_string()),
             batchnorm: cfg.freeze_batchnorm.then(|| {
                 "frozen: trained with the running statistics it started from, unchanged".into()
             }),
@@ -434,6 +440,7 @@ fn assemble(
     spec: &crate::model::ModelSpec,
     teachers: &[Teacher],
     distill_on: Option<&[usize]>,
+    peak: Option<PeakLoss>,
 ) -> Result<Batch> {
     let plane = spec.input_size * spec.input_size;
     let mut b = Batch {
@@ -443,6 +450,7 @@ fn assemble(
         rects: Vec::with_capacity(items.len()),
         labelled: Vec::with_capacity(items.len()),
         teachers: Vec::with_capacity(teachers.len()),
+        peak,
     };
     let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {
@@ -519,7 +527,7 @@ fn validate(
     };
     let mut correct = 0usize;
     for chunk in items.chunks(cfg.batch_size) {
-        let b = assemble(sources, chunk, spec, &[], None)?;
+        let b = assemble(sources, chunk, spec, &[], None, None)?;
         let x = Tensor::from_slice(&b.input, (b.n, spec.in_channels(), s, s), device)?;
         let out = net.forward_t(&x, false)?;
         for i in 0..b.n {

@@ -59,7 +59,17 @@ fn detect_cornell_frame_json_with_camera_pose() {
         "grconvnet3",
         &w,
         &[
-            "--rgb", &rgb, "--depth", &depth, "--camera", &cam, "--format", "json",
+            "--rgb",
+            &rgb,
+            "--depth",
+            &depth,
+            "--camera",
+            &cam,
+            "--format",
+            "json",
+            // The reference's post-processing: its grasp is the one compared.
+            "--angle-smoothing",
+            "angle",
         ],
     );
     let v = stdout_json(&out);

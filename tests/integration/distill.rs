@@ -154,7 +154,7 @@ fn unlabelled_frames_learn_the_teachers_maps() {
     assert!(card.contains("augment = \"none\""), "{card}");
     let log = std::fs::read_to_string(out.join("run/log.csv")).unwrap();
     assert!(
-        log.lines().next().unwrap().ends_with(",loss_teacher"),
+        log.lines().next().unwrap().contains(",loss_teacher,"),
         "{log}"
     );
 }
@@ -185,6 +185,7 @@ fn the_ground_truth_term_ignores_unlabelled_frames() {
             rects: vec![Vec::new(); 2],
             labelled,
             teachers,
+            peak: None,
         };
         train_step(&*net, &mut adam, &b, &s, 2, &Device::Cpu).unwrap()
     };

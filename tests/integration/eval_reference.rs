@@ -65,6 +65,8 @@ fn check_run(shared: &Path, run: &Value) -> Vec<String> {
         top_k: run["top_k"].as_u64().unwrap() as usize,
         batch: 4,
         view: None,
+        // The reference's post-processing, which the fixture was computed with.
+        angle_smoothing: Some(graspd::postprocess::AngleSmoothing::Angle),
     };
     let (summary, images) = evaluate(&det, &ds, &idx, &cfg, |_, _, _| Ok(())).unwrap();
     let tag = format!("{} {protocol}", run["weights"].as_str().unwrap());

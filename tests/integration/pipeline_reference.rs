@@ -33,7 +33,11 @@ fn run_case(shared: &Path, c: &Case) {
     let rgb = c.rgb.map(|p| read_rgb_file(&shared.join(p)).unwrap());
     let depth = read_depth_file(&shared.join(c.depth), 1.0).unwrap();
     let frame = Frame::new(rgb, Some(depth)).unwrap();
-    let post_cfg = det.default_post_config();
+    // The reference's angle smoothing: these fixtures are its filtered maps.
+    let post_cfg = graspd::postprocess::PostConfig {
+        angle_smoothing: graspd::postprocess::AngleSmoothing::Angle,
+        ..det.default_post_config()
+    };
     let res = det.detect(&frame, &c.geometry, &post_cfg, None).unwrap();
 
     let fix: PathBuf = shared

@@ -42,7 +42,7 @@ fn f64_of(v: &Value) -> f64 {
 
 /// Post maps from `out.*`, compared with `post.*` and `post_unfiltered.*`.
 fn check_maps(name: &str, f: &Fixture) -> PostMaps {
-    let cfg = PostConfig::default();
+    let cfg = PostConfig::reference();
     let out = |k: &str| map(f, &format!("out.{k}")).unwrap();
     let (pos, cos, sin, width) = (out("pos"), out("cos"), out("sin"), out("width"));
     let maps = post_process_maps(&pos, &cos, &sin, &width, &cfg).unwrap();
@@ -88,7 +88,7 @@ fn check_grconvnet3(dir: &Path, name: &str) {
     let want = f.json["grasps"].as_array().unwrap();
     assert_eq!(want.len() as u64, f.json["n_grasps"].as_u64().unwrap());
     for (label, maps) in maps_to_check(&f, ours) {
-        let got = detect_grasps(&maps, &PostConfig::default()).unwrap();
+        let got = detect_grasps(&maps, &PostConfig::reference()).unwrap();
         assert_eq!(got.len(), want.len(), "{name} ({label}): grasp count");
         let (mut ea, mut eo, mut ej, mut eq) = (0f64, 0f64, 0f64, 0f64);
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
@@ -136,7 +136,7 @@ fn check_ggcnn(dir: &Path, name: &str) {
     };
     let want = f.json["grasps_original_px"].as_array().unwrap();
     for (label, maps) in maps_to_check(&f, ours) {
-        let got = detect_grasps(&maps, &PostConfig::default()).unwrap();
+        let got = detect_grasps(&maps, &PostConfig::reference()).unwrap();
         assert_eq!(got.len(), want.len(), "{name} ({label}): grasp count");
         let (mut ec, mut ea, mut eq, mut eo_net, mut eo_orig) = (0f64, 0f64, 0f64, 0f64, 0f64);
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
@@ -220,7 +220,7 @@ fn grconvnet3_jacquard_orig_lengths_are_scaled() {
         scale_x: s,
         scale_y: s,
     };
-    let got = detect_grasps(&maps, &PostConfig::default()).unwrap();
+    let got = detect_grasps(&maps, &PostConfig::reference()).unwrap();
     for (g, w) in got.iter().zip(f.json["grasps"].as_array().unwrap()) {
         let o = g.to_original(&t);
         assert!((o.opening_px as f64 - f64_of(&w["length_orig_px"])).abs() < 1e-3);
