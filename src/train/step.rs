@@ -207,6 +207,12 @@ pub fn train_step(
         };
         let labelled = &b.labelled[lo..lo + n];
         let k = labelled.iter().filter(|&&l| l).count();
+        // Each labelled frame's share of the ground-truth mean (the batch's
+        // labelled frames, not this slice's): the weighted terms use it.
+        let labelled_weights: Vec<f32> = labelled
+            .iter()
+            .map(|&l| if l { 1.0 / labelled_total as f32 } else { 0.0 })
+            .collect();
         // This slice's ground-truth terms, already weighted by its share.
         let mut gt = Vec::with_capacity(4);
         if k == n && labelled_total == b.n {
@@ -215,11 +221,7 @@ pub fn train_step(
                 gt.push(if n == b.n { t } else { (t * share)? });
             }
         } else if k > 0 {
-            let w: Vec<f32> = labelled
-                .iter()
-                .map(|&l| if l { 1.0 / labelled_total as f32 } else { 0.0 })
-                .collect();
-            let w = Tensor::from_vec(w, n, device)?;
+            let w = Tensor::from_slice(&labelled_weights, n, device)?;
             for (p, t) in preds.iter().zip(&b.maps) {
                 gt.push(smooth_l1_weighted(p, &slice(t)?, &w)?);
             }
@@ -237,13 +239,9 @@ pub fn train_step(
             *v += scalar(t)?;
         }
         if let (Some(peak), true) = (b.peak, labelled_total > 0) {
-            let w: Vec<f32> = labelled
-                .iter()
-                .map(|&l| if l { 1.0 / labelled_total as f32 } else { 0.0 })
-                .collect();
             let target = &b.maps[0][lo * plane..(lo + n) * plane];
-            if let Some((ce, entropy)) = peak_term(&out.pos, target, &w, peak.temperature, device)?
-            {
+            let w = &labelled_weights;
+            if let Some((ce, entropy)) = peak_term(&out.pos, target, w, peak.temperature, device)? {
                 let term = (ce * peak.weight as f64)?;
                 vals.peak += scalar(&term)? - peak.weight as f64 * entropy;
                 add(&term)?;
