@@ -114,6 +114,11 @@ pub struct TrainArgs {
     /// temperature 0.1). Labelled frames only.
     #[arg(long, value_name = "WEIGHT[:TEMPERATURE]")]
     pub peak_loss: Option<String>,
+    /// Weigh each pixel of the angle (cos, sin) and width terms by
+    /// 1 + W x its labelled pos value, so that the grasp pixels, a few per
+    /// cent of the map, count W + 1 times the background (0: the paper's loss).
+    #[arg(long, value_name = "W", default_value_t = 0.0)]
+    pub grasp_pixel_weight: f32,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -175,6 +180,12 @@ pub fn run(a: TrainArgs) -> Result<()> {
         ));
     }
     cfg.freeze_batchnorm = a.freeze_batchnorm;
+    if !(a.grasp_pixel_weight.is_finite() && a.grasp_pixel_weight >= 0.0) {
+        return Err(Error::invalid(
+            "--grasp-pixel-weight must be a finite number of at least 0",
+        ));
+    }
+    cfg.grasp_weight = a.grasp_pixel_weight;
     cfg.peak_loss = a
         .peak_loss
         .as_deref()

@@ -66,6 +66,10 @@ pub struct Provenance {
     /// The top-1 term beside the map loss (`--peak-loss`), when there was one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub peak_loss: Option<String>,
+    /// The grasp pixels' weight in the angle and width terms
+    /// (`--grasp-pixel-weight`), when above 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_pixel_weight: Option<f32>,
     /// Set when BatchNorm was frozen (`--freeze-batchnorm`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batchnorm: Option<String>,

@@ -169,6 +169,9 @@ pub struct TrainConfig {
     /// A top-1 term beside the map loss (`step::PeakLoss`); `None` = the
     /// paper's loss.
     pub peak_loss: Option<step::PeakLoss>,
+    /// Weight of the grasp pixels in the angle and width terms, over the
+    /// others' 1 (`Batch::grasp_weight`); 0 = the paper's loss.
+    pub grasp_weight: f32,
 }
 
 impl TrainConfig {
@@ -199,6 +202,7 @@ impl TrainConfig {
             ema: None,
             freeze_batchnorm: false,
             peak_loss: None,
+            grasp_weight: 0.0,
         }
     }
 }

@@ -23,6 +23,9 @@ pub struct Batch {
     pub teachers: Vec<SoftTargets>,
     /// The top-1 term (`--peak-loss`), when the run has one.
     pub peak: Option<PeakLoss>,
+    /// `--grasp-pixel-weight`: the angle and width terms weigh each pixel
+    /// `1 + grasp_weight * pos target` (0: every pixel alike, the paper's loss).
+    pub grasp_weight: f32,
 }
 
 /// The top-1 term: a cross-entropy between the softmax of the predicted pos
@@ -94,6 +97,7 @@ impl Batch {
             labelled: vec![true; n],
             teachers: Vec::new(),
             peak: None,
+            grasp_weight: 0.0,
         }
     }
 }
@@ -123,6 +127,29 @@ fn smooth_l1_weighted(pred: &Tensor, target: &Tensor, w: &Tensor) -> CResult<Ten
     let q = a.minimum(1f64)?;
     let per_frame = ((q.sqr()? * 0.5)? + (a - &q)?)?.flatten_from(1)?.mean(1)?;
     (per_frame * w)?.sum_all()
+}
+
+/// [`smooth_l1`] (`w` None) or [`smooth_l1_weighted`] (frame weights `w`)
+/// with each pixel's error weighted by `pixels` (`[n, 1, S, S]`), when given.
+fn smooth_l1_pixels(
+    pred: &Tensor,
+    target: &Tensor,
+    w: Option<&Tensor>,
+    pixels: Option<&Tensor>,
+) -> CResult<Tensor> {
+    let Some(px) = pixels else {
+        return match w {
+            None => smooth_l1(pred, target),
+            Some(w) => smooth_l1_weighted(pred, target, w),
+        };
+    };
+    let a = (pred - target)?.abs()?;
+    let q = a.minimum(1f64)?;
+    let e = (((q.sqr()? * 0.5)? + (a - &q)?)? * px)?;
+    match w {
+        None => e.mean_all(),
+        Some(w) => (e.flatten_from(1)?.mean(1)? * w)?.sum_all(),
+    }
 }
 
 /// The top-1 term of `[n, 1, S, S]` pos maps against the ground-truth pos
@@ -214,16 +241,23 @@ pub fn train_step(
             .map(|&l| if l { 1.0 / labelled_total as f32 } else { 0.0 })
             .collect();
         // This slice's ground-truth terms, already weighted by its share.
+        // The angle and width maps (1..4) may weigh the grasp pixels more.
+        let pixels = if b.grasp_weight > 0.0 && k > 0 {
+            Some(((slice(&b.maps[0])? * b.grasp_weight as f64)? + 1.0)?)
+        } else {
+            None
+        };
+        let px = |m: usize| if m == 0 { None } else { pixels.as_ref() };
         let mut gt = Vec::with_capacity(4);
         if k == n && labelled_total == b.n {
-            for (p, t) in preds.iter().zip(&b.maps) {
-                let t = smooth_l1(p, &slice(t)?)?;
+            for (m, (p, t)) in preds.iter().zip(&b.maps).enumerate() {
+                let t = smooth_l1_pixels(p, &slice(t)?, None, px(m))?;
                 gt.push(if n == b.n { t } else { (t * share)? });
             }
         } else if k > 0 {
             let w = Tensor::from_slice(&labelled_weights, n, device)?;
-            for (p, t) in preds.iter().zip(&b.maps) {
-                gt.push(smooth_l1_weighted(p, &slice(t)?, &w)?);
+            for (m, (p, t)) in preds.iter().zip(&b.maps).enumerate() {
+                gt.push(smooth_l1_pixels(p, &slice(t)?, Some(&w), px(m))?);
             }
         }
         let mut loss: Option<Tensor> = None;
@@ -363,6 +397,69 @@ mod tests {
         assert_eq!((p.weight, p.temperature), (0.5, 0.05));
         for bad in ["", "0", "-1", "x", "1:0", "1:nan"] {
             assert!(bad.parse::<PeakLoss>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn grasp_pixels_weigh_one_plus_w_times_the_pos_target() {
+        // Errors 0.5, 2, 0.1, 0 on a 2x2 map; grasp pixels 1 and 2.
+        let p = pos(&[0.5, 2.0, 0.1, 0.0], 1, 2);
+        let t = pos(&[0.0; 4], 1, 2);
+        let g = pos(&[0.0, 1.0, 1.0, 0.0], 1, 2);
+        let sl1 = [0.125f64, 1.5, 0.005, 0.0];
+        let scalar = |x: Tensor| x.to_scalar::<f32>().unwrap() as f64;
+        // No pixel weights: the plain mean, with or without frame weights.
+        let plain = scalar(smooth_l1_pixels(&p, &t, None, None).unwrap());
+        assert!((plain - sl1.iter().sum::<f64>() / 4.0).abs() < 1e-6);
+        let w = Tensor::new(&[0.5f32], &Device::Cpu).unwrap();
+        let half = scalar(smooth_l1_pixels(&p, &t, Some(&w), None).unwrap());
+        assert!((half - plain / 2.0).abs() < 1e-6);
+        // Weight 3: pixels 1 and 2 count four times.
+        let px = ((g * 3.0).unwrap() + 1.0).unwrap();
+        let want = (sl1[0] + 4.0 * sl1[1] + 4.0 * sl1[2] + sl1[3]) / 4.0;
+        let got = scalar(smooth_l1_pixels(&p, &t, None, Some(&px)).unwrap());
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        let got = scalar(smooth_l1_pixels(&p, &t, Some(&w), Some(&px)).unwrap());
+        assert!((got - want / 2.0).abs() < 1e-6, "{got} vs {}", want / 2.0);
+    }
+
+    #[test]
+    fn the_grasp_pixel_weight_reweighs_only_the_angle_and_width_terms() {
+        use crate::model::{build, Arch, ModelSpec};
+        use candle_nn::{VarBuilder, VarMap};
+        let mut spec = ModelSpec::preset(Arch::GrConvNet3);
+        spec.input_size = 16;
+        spec.dropout = 0.0;
+        let s = 16usize;
+        // The same seeded network and batch, with the weight 0 and 10.
+        let step = |gw: f32| -> StepLoss {
+            let varmap = VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+            let net = build(&spec, vb).unwrap();
+            crate::train::init::init_varmap(&varmap, &mut crate::rng::Rng::new(5)).unwrap();
+            let mut adam = Adam::new(&varmap, Default::default()).unwrap();
+            let mut b = Batch::labelled(2);
+            b.input = (0..2 * spec.in_channels() * s * s)
+                .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+                .collect();
+            let grasp: Vec<f32> = (0..2 * s * s).map(|i| (i % 7 == 0) as u8 as f32).collect();
+            // Targets far from a fresh network's outputs on the grasp pixels.
+            let far: Vec<f32> = grasp.iter().map(|g| 1.0 - 3.0 * g).collect();
+            b.maps = [grasp.clone(), far.clone(), far, grasp];
+            b.grasp_weight = gw;
+            train_step(&*net, &mut adam, &b, &spec, 2, &Device::Cpu).unwrap()
+        };
+        let (zero, again, ten) = (step(0.0), step(0.0), step(10.0));
+        assert_eq!(zero, again, "the check needs a deterministic step");
+        assert_eq!(ten.terms[0], zero.terms[0], "the pos term is not reweighed");
+        for m in 1..4 {
+            // One pixel in seven weighs 11: the mean grows, by less than 11x.
+            assert!(
+                ten.terms[m] > zero.terms[m] && ten.terms[m] < 11.0 * zero.terms[m],
+                "map {m}: {} vs {}",
+                ten.terms[m],
+                zero.terms[m]
+            );
         }
     }
 }

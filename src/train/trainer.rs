@@ -136,7 +136,7 @@ pub fn train(
         })
         .collect();
     let fingerprint = format!(
-        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}",
+        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}{}",
         spec.id(),
         spec.input_size,
         cfg.batch_size,
@@ -173,6 +173,11 @@ pub fn train(
             " batchnorm frozen"
         } else {
             ""
+        },
+        if cfg.grasp_weight > 0.0 {
+            format!(" grasp pixel weight {}", cfg.grasp_weight)
+        } else {
+            String::new()
         }
     );
     let dropout_seed = rng.next_u64();
@@ -303,14 +308,20 @@ fn run_epochs(
             scope.spawn(move || {
                 for b in plan {
                     if tx
-                        .send(assemble(
-                            sources,
-                            b,
-                            spec,
-                            teachers,
-                            cfg.distill_on.as_deref(),
-                            cfg.peak_loss,
-                        ))
+                        .send(
+                            assemble(
+                                sources,
+                                b,
+                                spec,
+                                teachers,
+                                cfg.distill_on.as_deref(),
+                                cfg.peak_loss,
+                            )
+                            .map(|b| Batch {
+                                grasp_weight: cfg.grasp_weight,
+                                ..b
+                            }),
+                        )
                         .is_err()
                     {
                         break;
@@ -393,6 +404,7 @@ fn run_epochs(
             init: init.clone(),
             averaged: None,
             peak_loss: cfg.peak_loss.map(|p| p.to_string()),
+            grasp_pixel_weight: (cfg.grasp_weight > 0.0).then_some(cfg.grasp_weight),
             batchnorm: cfg.freeze_batchnorm.then(|| {
                 "frozen: trained with the running statistics it started from, unchanged".into()
             }),
@@ -451,6 +463,7 @@ fn assemble(
         labelled: Vec::with_capacity(items.len()),
         teachers: Vec::with_capacity(teachers.len()),
         peak,
+        grasp_weight: 0.0,
     };
     let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {

@@ -139,7 +139,7 @@ fn frozen() -> bool {
 /// mode are unchanged. The network then trains as it is served, and small
 /// batches no longer set its statistics (`graspd train --freeze-batchnorm`:
 /// a fine-tune at batch 4 otherwise moves every layer's statistics towards
-/// its last few batches, which `models/checkpoints/README.md` found the
+/// its last few batches, which `models/checkpoints/runs-10-16.md` found the
 /// default very sensitive to).
 pub fn with_frozen_statistics<T>(f: impl FnOnce() -> T) -> T {
     struct Reset(bool);
