@@ -1,7 +1,7 @@
 //! An experiment, not a product command: refit the angle heads (`cos_output`,
 //! `sin_output`, 1x1 convs over the last decoder stage) of MCFG-Net weights by
 //! least squares on the grasp pixels of the deployment views of labelled frames,
-//! every other weight kept (`models/checkpoints/runs-28-33.md` has why and what
+//! every other weight kept (`models/checkpoints/runs-28-34.md` has why and what
 //! it measured):
 //!
 //!   cargo run --release --example refit_heads -- WEIGHTS OUT BACKGROUND_WEIGHT \
