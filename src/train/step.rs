@@ -114,18 +114,21 @@ pub struct StepLoss {
     pub peak: f64,
 }
 
-/// Smooth-L1 (Huber, beta 1), mean over all elements, as `F.smooth_l1_loss`.
-pub fn smooth_l1(pred: &Tensor, target: &Tensor) -> CResult<Tensor> {
+/// Element-wise smooth-L1 (Huber, beta 1) of `pred` against `target`.
+fn smooth_l1_elements(pred: &Tensor, target: &Tensor) -> CResult<Tensor> {
     let a = (pred - target)?.abs()?;
     let q = a.minimum(1f64)?;
-    ((q.sqr()? * 0.5)? + (a - &q)?)?.mean_all()
+    (q.sqr()? * 0.5)? + (a - &q)?
+}
+
+/// Smooth-L1 (Huber, beta 1), mean over all elements, as `F.smooth_l1_loss`.
+pub fn smooth_l1(pred: &Tensor, target: &Tensor) -> CResult<Tensor> {
+    smooth_l1_elements(pred, target)?.mean_all()
 }
 
 /// Smooth-L1 per frame of `[n, 1, S, S]` maps, weighted by `w` (`[n]`) and summed.
 fn smooth_l1_weighted(pred: &Tensor, target: &Tensor, w: &Tensor) -> CResult<Tensor> {
-    let a = (pred - target)?.abs()?;
-    let q = a.minimum(1f64)?;
-    let per_frame = ((q.sqr()? * 0.5)? + (a - &q)?)?.flatten_from(1)?.mean(1)?;
+    let per_frame = smooth_l1_elements(pred, target)?.flatten_from(1)?.mean(1)?;
     (per_frame * w)?.sum_all()
 }
 
@@ -143,9 +146,7 @@ fn smooth_l1_pixels(
             Some(w) => smooth_l1_weighted(pred, target, w),
         };
     };
-    let a = (pred - target)?.abs()?;
-    let q = a.minimum(1f64)?;
-    let e = (((q.sqr()? * 0.5)? + (a - &q)?)? * px)?;
+    let e = (smooth_l1_elements(pred, target)? * px)?;
     match w {
         None => e.mean_all(),
         Some(w) => (e.flatten_from(1)?.mean(1)? * w)?.sum_all(),
