@@ -13,14 +13,13 @@ use candle_core::DType;
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
 
-use super::{DeviceArgs, ModelArgs};
+use super::{DeviceArgs, FrameSelection, ModelArgs};
 use crate::data::{Dataset, DatasetSpec, SplitKind};
 use crate::error::{Error, Result};
 use crate::eval::{network_input, EvalConfig, Protocol};
 use crate::model::build;
 use crate::model::card::card_path;
 use crate::model::weights::save_varmap;
-use crate::model::weights::WeightsSource;
 use crate::preprocess::{to_batch_tensor, Preprocessed};
 use crate::rng::Rng;
 use crate::train::bn_stats::{Estimate, PopulationStats};
@@ -37,13 +36,8 @@ pub struct BnStatsArgs {
     /// except that the reference protocol centres Cornell views on them.
     #[arg(long = "dataset", value_name = "KIND:DIR", required = true)]
     pub datasets: Vec<String>,
-    /// Use the training part of this split of each dataset (as `graspd train
-    /// --split`), so that a validation fold stays unseen.
-    #[arg(long, default_value = "all")]
-    pub split: String,
-    /// Only the first N frames of each dataset (as `graspd train --limit`).
-    #[arg(long)]
-    pub limit: Option<usize>,
+    #[command(flatten)]
+    pub frames: FrameSelection,
     /// Where the network looks: deploy (the views `graspd detect` and `serve`
     /// make: Cornell centre crop, Jacquard whole frame) or reference.
     #[arg(long, default_value = "deploy")]
@@ -68,22 +62,14 @@ pub fn run(a: BnStatsArgs) -> Result<()> {
     // Flags first: a misspelt flag is reported before any file is read.
     let estimate: Estimate = a.statistics.parse()?;
     let mut card = a.model.resolve()?;
-    let weights = match a.model.weights_source()? {
-        WeightsSource::File(w) => w,
-        _ => {
-            return Err(Error::invalid(
-                "bn-stats writes new weights from a file: pass --weights FILE \
-                 (the embedded default is models/default/mcfg-net-full-rgbd.safetensors)",
-            ))
-        }
-    };
+    let weights = a.model.weights_file("bn-stats")?;
     let protocol: Protocol = a.protocol.parse()?;
     if protocol == Protocol::Full {
         return Err(Error::invalid(
             "--protocol full gives frames of different sizes; use deploy or reference",
         ));
     }
-    let split: SplitKind = a.split.parse()?;
+    let split: SplitKind = a.frames.split.parse()?;
     if a.batch < 2 {
         return Err(Error::invalid("--batch must be at least 2"));
     }
@@ -100,7 +86,7 @@ pub fn run(a: BnStatsArgs) -> Result<()> {
     let mut items = Vec::new();
     for text in &a.datasets {
         let mut ds = Dataset::open(&text.parse::<DatasetSpec>()?)?;
-        if let Some(l) = a.limit {
+        if let Some(l) = a.frames.limit {
             ds.samples.truncate(l);
         }
         let (train, _) = split_dataset(&ds, &split)?;
@@ -150,23 +136,14 @@ pub fn run(a: BnStatsArgs) -> Result<()> {
     save_varmap(&varmap, &a.out)?;
     let what = format!(
         "BatchNorm running statistics ({estimate}, batches of {}) recomputed by graspd \
-         bn-stats over {} frames ({} protocol views; {}; split {}{}), from {}",
+         bn-stats over {} frames ({} protocol views; {}), from {}",
         a.batch,
         stats.frames(),
         protocol,
-        a.datasets.join(", "),
-        split,
-        a.limit.map(|l| format!(", first {l}")).unwrap_or_default(),
+        a.frames.describe(&a.datasets, &split),
         weights.display()
     );
-    card.source = if card.source.is_empty() {
-        what.clone()
-    } else {
-        format!("{}; {what}", card.source)
-    };
-    card.training
-        .get_or_insert_with(toml::Table::new)
-        .insert("batchnorm_statistics".into(), toml::Value::String(what));
+    card.record_change("batchnorm_statistics", what);
     card.save(&card_path(&a.out))?;
     println!(
         "{layers} BatchNorm layers, {} frames ({skipped} without a usable rectangle skipped); \

@@ -12,6 +12,7 @@ mod forward;
 mod load;
 mod model_args;
 mod model_info;
+mod refit_heads;
 mod serve;
 mod synth;
 mod token;
@@ -22,7 +23,7 @@ use std::sync::OnceLock;
 
 use clap::{Parser, Subcommand};
 
-pub use model_args::{DeviceArgs, ModelArgs};
+pub use model_args::{DeviceArgs, FrameSelection, ModelArgs};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -60,6 +61,9 @@ enum Command {
     /// Recompute a network's BatchNorm running statistics over frames as the
     /// service sees them (precise BN); writes new weights.
     BnStats(bn_stats::BnStatsArgs),
+    /// Solve a network's angle heads (cos 2θ, sin 2θ) by least squares over
+    /// labelled frames as the service sees them; writes new weights.
+    RefitHeads(refit_heads::RefitHeadsArgs),
     /// Write synthetic Cornell-format RGB-D tabletop scenes with ground-truth grasps.
     Synth(synth::SynthArgs),
     /// A new bearer token for security.tokens_file (printed once; only its hash is stored).
@@ -104,6 +108,7 @@ pub fn main() -> ExitCode {
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
         Command::BnStats(a) => bn_stats::run(a),
+        Command::RefitHeads(a) => refit_heads::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Token(a) => token::run(a),
         Command::Bench(c) => bench::run(c),

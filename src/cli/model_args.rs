@@ -37,6 +37,18 @@ pub struct ModelArgs {
 }
 
 impl ModelArgs {
+    /// The `--weights` file of a command that writes new weights from it
+    /// (`bn-stats`, `refit-heads`): the embedded default is refused, by path.
+    pub fn weights_file(&self, command: &str) -> Result<PathBuf> {
+        match self.weights_source()? {
+            WeightsSource::File(w) => Ok(w),
+            _ => Err(Error::invalid(format!(
+                "{command} writes new weights from a file: pass --weights FILE \
+                 (the embedded default is models/default/mcfg-net-full-rgbd.safetensors)"
+            ))),
+        }
+    }
+
     /// `--model`, MCFG-Net when absent. (`graspd serve` reads `model` itself:
     /// there an absent flag leaves the configured architecture alone.)
     pub fn arch(&self) -> Result<Arch> {
@@ -131,5 +143,31 @@ impl DeviceArgs {
     /// cannot be used is an error here, before any weights load.
     pub fn open(&self) -> Result<Device> {
         self.spec()?.unwrap_or_default().open()
+    }
+}
+
+/// Which frames of each `--dataset` a command that writes new weights from
+/// them reads (`bn-stats`, `refit-heads`), chosen as `graspd train` does.
+#[derive(Args, Debug)]
+pub struct FrameSelection {
+    /// Use the training part of this split of each dataset (as `graspd train
+    /// --split`), so that a validation fold stays unseen.
+    #[arg(long, default_value = "all")]
+    pub split: String,
+    /// Only the first N frames of each dataset (as `graspd train --limit`).
+    #[arg(long)]
+    pub limit: Option<usize>,
+}
+
+impl FrameSelection {
+    /// `DATASETS; split S[, first N]`, for the card of the weights written.
+    pub fn describe(&self, datasets: &[String], split: &crate::data::SplitKind) -> String {
+        format!(
+            "{}; split {split}{}",
+            datasets.join(", "),
+            self.limit
+                .map(|l| format!(", first {l}"))
+                .unwrap_or_default()
+        )
     }
 }

@@ -119,6 +119,11 @@ pub struct TrainArgs {
     /// cent of the map, count W + 1 times the background (0: the paper's loss).
     #[arg(long, value_name = "W", default_value_t = 0.0)]
     pub grasp_pixel_weight: f32,
+    /// Take the angle (cos, sin) and width terms over each labelled frame's
+    /// grasp pixels only, leaving the background's angle and width free:
+    /// serving reads them only at the pos map's peak.
+    #[arg(long, conflicts_with = "grasp_pixel_weight")]
+    pub grasp_pixels_only: bool,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -185,7 +190,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
             "--grasp-pixel-weight must be a finite number of at least 0",
         ));
     }
-    cfg.grasp_weight = a.grasp_pixel_weight;
+    cfg.grasp_terms = if a.grasp_pixels_only {
+        train::step::GraspTerms::GraspPixelsOnly
+    } else {
+        train::step::GraspTerms::Weighted(a.grasp_pixel_weight)
+    };
     cfg.peak_loss = a
         .peak_loss
         .as_deref()

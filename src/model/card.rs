@@ -68,6 +68,20 @@ impl ModelCard {
         }
     }
 
+    /// Record a change made to trained weights afterwards (`graspd
+    /// bn-stats`, `graspd refit-heads`): appended to `source` and kept under
+    /// `[training] key`.
+    pub fn record_change(&mut self, key: &str, what: String) {
+        self.source = if self.source.is_empty() {
+            what.clone()
+        } else {
+            format!("{}; {what}", self.source)
+        };
+        self.training
+            .get_or_insert_with(toml::Table::new)
+            .insert(key.into(), toml::Value::String(what));
+    }
+
     /// The spec this card describes, keeping the dropout of the preset.
     pub fn spec(&self) -> ModelSpec {
         let mut spec = ModelSpec::preset(self.architecture);

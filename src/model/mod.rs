@@ -49,6 +49,15 @@ impl GraspMaps {
 /// A grasp network: `[N, C, H, W]` in, [`GraspMaps`] out.
 pub trait GraspNet: Send + Sync {
     fn forward_t(&self, x: &Tensor, train: bool) -> CResult<GraspMaps>;
+
+    /// The feature map `[N, D, H, W]` that the four heads read, in eval mode,
+    /// for a network whose heads are 1x1 convolutions over one map named
+    /// `pos_output`, `cos_output`, `sin_output` and `width_output` (each head
+    /// is then `w . features + b` per pixel); `None` for the others.
+    /// `graspd refit-heads` solves heads over it.
+    fn head_features(&self, _x: &Tensor) -> CResult<Option<Tensor>> {
+        Ok(None)
+    }
 }
 
 /// Build the network a spec describes, reading (or creating, for a `VarMap`)

@@ -70,6 +70,10 @@ pub struct Provenance {
     /// (`--grasp-pixel-weight`), when above 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grasp_pixel_weight: Option<f32>,
+    /// Set when the angle and width terms covered the grasp pixels only
+    /// (`--grasp-pixels-only`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_terms: Option<String>,
     /// Set when BatchNorm was frozen (`--freeze-batchnorm`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batchnorm: Option<String>,

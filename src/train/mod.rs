@@ -25,6 +25,7 @@ pub mod init;
 pub mod parity;
 pub mod plot;
 pub mod preview;
+pub mod refit;
 pub mod report;
 pub mod schedule;
 pub mod sources;
@@ -169,9 +170,9 @@ pub struct TrainConfig {
     /// A top-1 term beside the map loss (`step::PeakLoss`); `None` = the
     /// paper's loss.
     pub peak_loss: Option<step::PeakLoss>,
-    /// Weight of the grasp pixels in the angle and width terms, over the
-    /// others' 1 (`Batch::grasp_weight`); 0 = the paper's loss.
-    pub grasp_weight: f32,
+    /// How the angle and width terms weigh the pixels (`step::GraspTerms`);
+    /// every pixel alike is the paper's loss.
+    pub grasp_terms: step::GraspTerms,
 }
 
 impl TrainConfig {
@@ -202,7 +203,7 @@ impl TrainConfig {
             ema: None,
             freeze_batchnorm: false,
             peak_loss: None,
-            grasp_weight: 0.0,
+            grasp_terms: step::GraspTerms::AllPixels,
         }
     }
 }

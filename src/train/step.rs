@@ -23,9 +23,40 @@ pub struct Batch {
     pub teachers: Vec<SoftTargets>,
     /// The top-1 term (`--peak-loss`), when the run has one.
     pub peak: Option<PeakLoss>,
-    /// `--grasp-pixel-weight`: the angle and width terms weigh each pixel
-    /// `1 + grasp_weight * pos target` (0: every pixel alike, the paper's loss).
-    pub grasp_weight: f32,
+    /// How the angle and width terms weigh each pixel.
+    pub grasp_terms: GraspTerms,
+}
+
+/// How the angle (cos, sin) and width terms of the ground-truth loss weigh
+/// each pixel. The pos term always weighs every pixel alike.
+///
+/// Why: serving reads angle and width only at the pos map's peak, yet the
+/// paper's loss is a mean over every pixel, ~97 % of them background whose
+/// targets are 0. Runs 28-34 found the default's sin 2θ head pulled to 0
+/// (weight norm 0.10 against cos 2θ's 0.67), so it answers 0° or 90°.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum GraspTerms {
+    /// Every pixel alike: the paper's loss.
+    #[default]
+    AllPixels,
+    /// Each pixel weighs `1 + W x` its pos target (`--grasp-pixel-weight W`).
+    Weighted(f32),
+    /// A mean over each labelled frame's grasp pixels (pos target > 0) only;
+    /// the background's angle and width are left free
+    /// (`--grasp-pixels-only`).
+    GraspPixelsOnly,
+}
+
+impl std::fmt::Display for GraspTerms {
+    /// As run fingerprints have named it (empty for the paper's loss, so
+    /// earlier runs still resume).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GraspTerms::AllPixels => Ok(()),
+            GraspTerms::Weighted(w) => write!(f, "grasp pixel weight {w}"),
+            GraspTerms::GraspPixelsOnly => write!(f, "angle and width on grasp pixels only"),
+        }
+    }
 }
 
 /// The top-1 term: a cross-entropy between the softmax of the predicted pos
@@ -97,7 +128,7 @@ impl Batch {
             labelled: vec![true; n],
             teachers: Vec::new(),
             peak: None,
-            grasp_weight: 0.0,
+            grasp_terms: GraspTerms::AllPixels,
         }
     }
 }
@@ -151,6 +182,17 @@ fn smooth_l1_pixels(
         None => e.mean_all(),
         Some(w) => (e.flatten_from(1)?.mean(1)? * w)?.sum_all(),
     }
+}
+
+/// Smooth-L1 of `[n, 1, S, S]` maps over each frame's pixels where `mask`
+/// (0 or 1, same shape) is 1: a mean per frame (0 for a frame with none),
+/// weighted by `w` (`[n]`) and summed.
+fn smooth_l1_masked(pred: &Tensor, target: &Tensor, mask: &Tensor, w: &Tensor) -> CResult<Tensor> {
+    let sum = (smooth_l1_elements(pred, target)? * mask)?
+        .flatten_from(1)?
+        .sum(1)?;
+    let count = mask.flatten_from(1)?.sum(1)?.maximum(1f64)?;
+    ((sum / count)? * w)?.sum_all()
 }
 
 /// The top-1 term of `[n, 1, S, S]` pos maps against the ground-truth pos
@@ -243,14 +285,25 @@ pub fn train_step(
             .collect();
         // This slice's ground-truth terms, already weighted by its share.
         // The angle and width maps (1..4) may weigh the grasp pixels more.
-        let pixels = if b.grasp_weight > 0.0 && k > 0 {
-            Some(((slice(&b.maps[0])? * b.grasp_weight as f64)? + 1.0)?)
-        } else {
-            None
+        let pixels = match b.grasp_terms {
+            GraspTerms::Weighted(gw) if gw > 0.0 && k > 0 => {
+                Some(((slice(&b.maps[0])? * gw as f64)? + 1.0)?)
+            }
+            _ => None,
         };
         let px = |m: usize| if m == 0 { None } else { pixels.as_ref() };
         let mut gt = Vec::with_capacity(4);
-        if k == n && labelled_total == b.n {
+        if b.grasp_terms == GraspTerms::GraspPixelsOnly && k > 0 {
+            let w = Tensor::from_slice(&labelled_weights, n, device)?;
+            let mask = slice(&b.maps[0])?.gt(0f64)?.to_dtype(DType::F32)?;
+            for (m, (p, t)) in preds.iter().zip(&b.maps).enumerate() {
+                gt.push(if m == 0 {
+                    smooth_l1_pixels(p, &slice(t)?, Some(&w), None)?
+                } else {
+                    smooth_l1_masked(p, &slice(t)?, &mask, &w)?
+                });
+            }
+        } else if k == n && labelled_total == b.n {
             for (m, (p, t)) in preds.iter().zip(&b.maps).enumerate() {
                 let t = smooth_l1_pixels(p, &slice(t)?, None, px(m))?;
                 gt.push(if n == b.n { t } else { (t * share)? });
@@ -433,7 +486,7 @@ mod tests {
         spec.dropout = 0.0;
         let s = 16usize;
         // The same seeded network and batch, with the weight 0 and 10.
-        let step = |gw: f32| -> StepLoss {
+        let step = |terms: GraspTerms| -> StepLoss {
             let varmap = VarMap::new();
             let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
             let net = build(&spec, vb).unwrap();
@@ -447,10 +500,14 @@ mod tests {
             // Targets far from a fresh network's outputs on the grasp pixels.
             let far: Vec<f32> = grasp.iter().map(|g| 1.0 - 3.0 * g).collect();
             b.maps = [grasp.clone(), far.clone(), far, grasp];
-            b.grasp_weight = gw;
+            b.grasp_terms = terms;
             train_step(&*net, &mut adam, &b, &spec, 2, &Device::Cpu).unwrap()
         };
-        let (zero, again, ten) = (step(0.0), step(0.0), step(10.0));
+        let (zero, again, ten) = (
+            step(GraspTerms::AllPixels),
+            step(GraspTerms::Weighted(0.0)),
+            step(GraspTerms::Weighted(10.0)),
+        );
         assert_eq!(zero, again, "the check needs a deterministic step");
         assert_eq!(ten.terms[0], zero.terms[0], "the pos term is not reweighed");
         for m in 1..4 {
@@ -462,5 +519,35 @@ mod tests {
                 zero.terms[m]
             );
         }
+        // Grasp pixels only: the same pos term; each other term is the mean
+        // over the grasp pixels (37 of 256 in each frame), which the two
+        // weighted runs give too: (T(10) - T(0)) / 10 is their error summed
+        // over the grasp pixels, divided by all 512.
+        let only = step(GraspTerms::GraspPixelsOnly);
+        assert_eq!(only.terms[0], zero.terms[0], "the pos term is not masked");
+        for m in 1..4 {
+            let want = (ten.terms[m] - zero.terms[m]) / 10.0 * 512.0 / 74.0;
+            assert!(
+                (only.terms[m] - want).abs() < 1e-4 * want,
+                "map {m}: {} vs {want}",
+                only.terms[m]
+            );
+        }
+    }
+
+    #[test]
+    fn the_masked_term_is_a_mean_over_each_frames_grasp_pixels() {
+        // Frame 0: errors 0.5, 2, 0.1, 0 with grasp pixels 1 and 2; frame 1:
+        // error 3 everywhere and no grasp pixel, so it adds nothing.
+        let p = pos(&[0.5, 2.0, 0.1, 0.0, 3.0, 3.0, 3.0, 3.0], 2, 2);
+        let t = pos(&[0.0; 8], 2, 2);
+        let mask = pos(&[0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 2, 2);
+        let w = Tensor::new(&[0.5f32, 0.5], &Device::Cpu).unwrap();
+        let got = smooth_l1_masked(&p, &t, &mask, &w)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap() as f64;
+        let want = 0.5 * (1.5 + 0.005) / 2.0;
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
     }
 }

@@ -14,7 +14,7 @@ use super::augment::{prepare, Aug, Draw, Recipe};
 use super::checkpoint::{self, Provenance, RunState};
 use super::ema::WeightAverage;
 use super::report::{self, EpochRecord, Progress};
-use super::step::{train_step, Batch, PeakLoss, SoftTargets};
+use super::step::{train_step, Batch, GraspTerms, PeakLoss, SoftTargets};
 use super::teacher::Teacher;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
@@ -174,10 +174,9 @@ pub fn train(
         } else {
             ""
         },
-        if cfg.grasp_weight > 0.0 {
-            format!(" grasp pixel weight {}", cfg.grasp_weight)
-        } else {
-            String::new()
+        match cfg.grasp_terms {
+            GraspTerms::AllPixels | GraspTerms::Weighted(0.0) => String::new(),
+            t => format!(" {t}"),
         }
     );
     let dropout_seed = rng.next_u64();
@@ -318,7 +317,7 @@ fn run_epochs(
                                 cfg.peak_loss,
                             )
                             .map(|b| Batch {
-                                grasp_weight: cfg.grasp_weight,
+                                grasp_terms: cfg.grasp_terms,
                                 ..b
                             }),
                         )
@@ -404,7 +403,12 @@ fn run_epochs(
             init: init.clone(),
             averaged: None,
             peak_loss: cfg.peak_loss.map(|p| p.to_string()),
-            grasp_pixel_weight: (cfg.grasp_weight > 0.0).then_some(cfg.grasp_weight),
+            grasp_pixel_weight: match cfg.grasp_terms {
+                GraspTerms::Weighted(w) if w > 0.0 => Some(w),
+                _ => None,
+            },
+            grasp_terms: (cfg.grasp_terms == GraspTerms::GraspPixelsOnly)
+                .then(|| cfg.grasp_terms.to_string()),
             batchnorm: cfg.freeze_batchnorm.then(|| {
                 "frozen: trained with the running statistics it started from, unchanged".into()
             }),
@@ -463,7 +467,7 @@ fn assemble(
         labelled: Vec::with_capacity(items.len()),
         teachers: Vec::with_capacity(teachers.len()),
         peak,
-        grasp_weight: 0.0,
+        grasp_terms: GraspTerms::AllPixels,
     };
     let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {

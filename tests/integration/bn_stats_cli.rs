@@ -3,13 +3,12 @@
 //! statistics change, `--limit` and the datasets decide how many frames
 //! count, the result loads in `graspd eval`, and misuse fails in one line.
 
-use crate::tiny_dataset as tiny;
+use crate::tiny_dataset::{self as tiny, load_tensors as load, values};
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use graspd::model::card::card_path;
 use graspd::model::{weights, Arch, ModelCard, ModelSpec};
 
@@ -41,30 +40,11 @@ fn s(p: &Path) -> &str {
 
 /// Four Cornell frames and two Jacquard frames, boxes at different places.
 fn datasets(name: &str) -> (PathBuf, String, String) {
-    let root = tiny::temp_dir(name);
-    for (k, x) in [120, 150, 180, 210].iter().enumerate() {
-        let rect = format!("{x} 130\n{} 130\n{} 175\n{x} 175\n", x + 20, x + 20);
-        tiny::cornell_sample(&root.join("c/01"), &format!("01{k:02}"), 320, 304, &rect);
-    }
-    for n in 0..2 {
-        tiny::jacquard_sample(&root.join("j"), "mug", n, 256, "128;128;0;30;10\n");
-    }
-    let c = format!("cornell:{}", root.join("c").display());
-    let j = format!("jacquard:{}", root.join("j").display());
-    (root, c, j)
-}
-
-fn load(p: &Path) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(p, &Device::Cpu).unwrap()
-}
-
-fn values(t: &Tensor) -> Vec<f32> {
-    t.to_dtype(candle_core::DType::F32)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
+    let rects: Vec<String> = [120, 150, 180, 210]
+        .iter()
+        .map(|x| format!("{x} 130\n{} 130\n{} 175\n{x} 175\n", x + 20, x + 20))
+        .collect();
+    tiny::cornell_and_jacquard(name, &rects, 2, "128;128;0;30;10\n")
 }
 
 #[test]

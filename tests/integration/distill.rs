@@ -186,7 +186,7 @@ fn the_ground_truth_term_ignores_unlabelled_frames() {
             labelled,
             teachers,
             peak: None,
-            grasp_weight: 0.0,
+            grasp_terms: Default::default(),
         };
         train_step(&*net, &mut adam, &b, &s, 2, &Device::Cpu).unwrap()
     };

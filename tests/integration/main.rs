@@ -32,6 +32,7 @@ mod preprocess_reference;
 mod prometheus;
 mod proto_roundtrip;
 mod reference_networks;
+mod refit_heads_cli;
 mod server_bad_input;
 mod server_camera_import;
 mod server_camera_watch;

@@ -68,3 +68,39 @@ pub fn jacquard_sample(root: &Path, object: &str, n: usize, size: u32, grasps: &
     );
     std::fs::write(dir.join(format!("{id}_grasps.txt")), grasps).unwrap();
 }
+
+/// Cornell frames under `root/c/01`, one per rectangle file of `cornell`,
+/// and `jacquard` frames of one object under `root/j` with the grasp lines
+/// `grasps`: the root and its `cornell:DIR` and `jacquard:DIR` arguments.
+pub fn cornell_and_jacquard(
+    name: &str,
+    cornell: &[String],
+    jacquard: usize,
+    grasps: &str,
+) -> (PathBuf, String, String) {
+    let root = temp_dir(name);
+    for (k, rect) in cornell.iter().enumerate() {
+        cornell_sample(&root.join("c/01"), &format!("01{k:02}"), 320, 304, rect);
+    }
+    for n in 0..jacquard {
+        jacquard_sample(&root.join("j"), "mug", n, 256, grasps);
+    }
+    let c = format!("cornell:{}", root.join("c").display());
+    let j = format!("jacquard:{}", root.join("j").display());
+    (root, c, j)
+}
+
+/// Every tensor of a safetensors file.
+pub fn load_tensors(p: &Path) -> std::collections::HashMap<String, candle_core::Tensor> {
+    candle_core::safetensors::load(p, &candle_core::Device::Cpu).unwrap()
+}
+
+/// A tensor's elements as f32.
+pub fn values(t: &candle_core::Tensor) -> Vec<f32> {
+    t.to_dtype(candle_core::DType::F32)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}

@@ -158,8 +158,9 @@ impl McfgNet {
     }
 }
 
-impl GraspNet for McfgNet {
-    fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
+impl McfgNet {
+    /// Everything before the heads: the last decoder stage's output.
+    fn trunk_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         self.check_input(x)?;
         let x1 = self.enc1.forward_t(x, train)?;
         let x2 = self.enc2.forward_t(&x1, train)?;
@@ -181,8 +182,13 @@ impl GraspNet for McfgNet {
         let y = self
             .fuse3
             .forward_t(&cat_channels(&[&y, &skip_full])?, train)?;
-        let y = self.dec3.forward_t(&y, train)?;
+        self.dec3.forward_t(&y, train)
+    }
+}
 
+impl GraspNet for McfgNet {
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
+        let y = self.trunk_t(x, train)?;
         if !train {
             let h = &self.heads;
             let [pos, cos, sin, width]: [Tensor; 4] =
@@ -205,5 +211,10 @@ impl GraspNet for McfgNet {
             sin: head(2)?,
             width: head(3)?,
         })
+    }
+
+    fn head_features(&self, x: &Tensor) -> Result<Option<Tensor>> {
+        // Dropout is the identity in eval mode, so the heads read exactly this.
+        self.trunk_t(x, false).map(Some)
     }
 }

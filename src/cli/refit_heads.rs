@@ -1,0 +1,149 @@
+//! `graspd refit-heads`: solve a network's angle heads (`cos_output`,
+//! `sin_output`) by least squares over the deployment views of labelled
+//! frames, every other weight kept ([`crate::train::refit`] says why).
+//!
+//! ```text
+//! graspd refit-heads --weights models/default/mcfg-net-full-rgbd.safetensors \
+//!     --dataset cornell:../shared/data/cornell --dataset jacquard:../shared/data/jacquard \
+//!     --dataset cornell:synth-train --dataset cornell:synth-b --limit 100 \
+//!     --out refit.safetensors
+//! ```
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use clap::Args;
+
+use super::{FrameSelection, ModelArgs};
+use crate::data::SplitKind;
+use crate::error::{Error, Result};
+use crate::model::build;
+use crate::model::card::card_path;
+use crate::train::refit::{add_source, Head, NormalEquations, RefitConfig, ANGLE_HEADS};
+
+#[derive(Args, Debug)]
+pub struct RefitHeadsArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Labelled frames to fit on, as cornell:DIR or jacquard:DIR (repeatable;
+    /// synthetic scenes are cornell:DIR). Each is seen as the service sees it:
+    /// Cornell centre crop, Jacquard whole frame.
+    #[arg(long = "dataset", value_name = "KIND:DIR", required = true)]
+    pub datasets: Vec<String>,
+    #[command(flatten)]
+    pub frames: FrameSelection,
+    /// Weight of a background pixel against a grasp pixel's 1 (0: grasp
+    /// pixels only). A little keeps the angle small off the objects.
+    #[arg(long, default_value_t = RefitConfig::default().background_weight)]
+    pub background_weight: f64,
+    /// One background pixel in this many is taken (at this many times the
+    /// weight).
+    #[arg(long, default_value_t = RefitConfig::default().background_stride)]
+    pub background_stride: usize,
+    /// The weights to write (their card beside them).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn run(a: RefitHeadsArgs) -> Result<()> {
+    let cfg = RefitConfig {
+        background_weight: a.background_weight,
+        background_stride: a.background_stride,
+        ..RefitConfig::default()
+    };
+    if !(cfg.background_weight.is_finite() && cfg.background_weight >= 0.0) {
+        return Err(Error::invalid(
+            "--background-weight must be a finite number of at least 0",
+        ));
+    }
+    if cfg.background_stride == 0 {
+        return Err(Error::invalid("--background-stride must be at least 1"));
+    }
+    let split: SplitKind = a.frames.split.parse()?;
+    let mut card = a.model.resolve()?;
+    let weights = a.model.weights_file("refit-heads")?;
+    let mut spec = card.spec();
+    spec.dropout = 0.0;
+    let device = Device::Cpu;
+    let mut tensors: HashMap<String, Tensor> = candle_core::safetensors::load(&weights, &device)?;
+    let old = ANGLE_HEADS
+        .iter()
+        .map(|h| {
+            let get = |k: &str| {
+                tensors
+                    .get(&format!("{h}.{k}"))
+                    .ok_or_else(|| Error::invalid(format!("{}: no {h}.{k}", weights.display())))
+            };
+            Head::from_tensors(
+                &get("weight")?.to_dtype(DType::F32)?,
+                &get("bias")?.to_dtype(DType::F32)?,
+            )
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let old: [Head; 2] = [old[0].clone(), old[1].clone()];
+    let net = build(
+        &spec,
+        VarBuilder::from_tensors(tensors.clone(), DType::F32, &device),
+    )?;
+
+    let mut sources = Vec::new();
+    for text in &a.datasets {
+        let src = crate::train::sources::open(text)?;
+        let n = a.frames.limit.unwrap_or(usize::MAX).min(src.len());
+        let (train, _) = src.split(&split, n)?;
+        sources.push((src, train));
+    }
+    let total: usize = sources.iter().map(|(_, f)| f.len()).sum();
+    let mut eq = NormalEquations::new(old[0].weight.len());
+    let mut done = 0usize;
+    for (src, frames) in &sources {
+        add_source(&mut eq, &*net, &spec, &**src, frames, &cfg, || {
+            done += 1;
+            eprint!("\r{done} / {total} frames");
+        })?;
+    }
+    eprintln!();
+    let new = eq.solve(cfg.ridge)?;
+    let (before, after) = (eq.mean_squared_error(&old), eq.mean_squared_error(&new));
+    for (name, head) in ANGLE_HEADS.iter().zip(&new) {
+        let (w, b) = head.tensors()?;
+        for (k, t) in [("weight", w), ("bias", b)] {
+            let key = format!("{name}.{k}");
+            let dtype = tensors[&key].dtype();
+            tensors.insert(key, t.to_dtype(dtype)?);
+        }
+    }
+    candle_core::safetensors::save(&tensors, &a.out)?;
+
+    let what = format!(
+        "cos_output and sin_output refitted by least squares (graspd refit-heads, \
+         background weight {}, one background pixel in {}) on the deployment views of \
+         {} frames ({}), from {}; every other weight unchanged",
+        cfg.background_weight,
+        cfg.background_stride,
+        eq.frames,
+        a.frames.describe(&a.datasets, &split),
+        weights.display()
+    );
+    card.record_change("angle_heads", what);
+    card.save(&card_path(&a.out))?;
+    println!(
+        "{} frames: {} grasp pixels, {} background pixels; mean squared error cos {:.4} -> {:.4}, \
+         sin {:.4} -> {:.4}; weight norm cos {:.3} -> {:.3}, sin {:.3} -> {:.3}; wrote {}",
+        eq.frames,
+        eq.grasp_pixels,
+        eq.background_pixels,
+        before[0],
+        after[0],
+        before[1],
+        after[1],
+        old[0].norm(),
+        new[0].norm(),
+        old[1].norm(),
+        new[1].norm(),
+        a.out.display()
+    );
+    Ok(())
+}
