@@ -68,21 +68,17 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
     spec.dropout = 0.0;
     let device = Device::Cpu;
     let mut tensors: HashMap<String, Tensor> = candle_core::safetensors::load(&weights, &device)?;
-    let old = ANGLE_HEADS
-        .iter()
-        .map(|h| {
-            let get = |k: &str| {
-                tensors
-                    .get(&format!("{h}.{k}"))
-                    .ok_or_else(|| Error::invalid(format!("{}: no {h}.{k}", weights.display())))
-            };
-            Head::from_tensors(
-                &get("weight")?.to_dtype(DType::F32)?,
-                &get("bias")?.to_dtype(DType::F32)?,
-            )
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let old: [Head; 2] = [old[0].clone(), old[1].clone()];
+    let head = |h: &str| -> Result<Head> {
+        let get = |k: &str| {
+            tensors
+                .get(&format!("{h}.{k}"))
+                .ok_or_else(|| Error::invalid(format!("{}: no {h}.{k}", weights.display())))?
+                .to_dtype(DType::F32)
+                .map_err(Error::from)
+        };
+        Head::from_tensors(&get("weight")?, &get("bias")?)
+    };
+    let old = [head(ANGLE_HEADS[0])?, head(ANGLE_HEADS[1])?];
     let net = build(
         &spec,
         VarBuilder::from_tensors(tensors.clone(), DType::F32, &device),

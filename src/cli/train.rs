@@ -192,8 +192,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
     }
     cfg.grasp_terms = if a.grasp_pixels_only {
         train::step::GraspTerms::GraspPixelsOnly
-    } else {
+    } else if a.grasp_pixel_weight > 0.0 {
         train::step::GraspTerms::Weighted(a.grasp_pixel_weight)
+    } else {
+        train::step::GraspTerms::AllPixels
     };
     cfg.peak_loss = a
         .peak_loss
