@@ -1,6 +1,7 @@
 //! `graspd refit-heads`: solve a network's angle heads (`cos_output`,
-//! `sin_output`) by least squares over the deployment views of labelled
-//! frames, every other weight kept ([`crate::train::refit`] says why).
+//! `sin_output`), and with `--heads cos,sin,width` its width head too, by
+//! least squares over the deployment views of labelled frames, every other
+//! weight kept ([`crate::train::refit`] says why).
 //!
 //! ```text
 //! graspd refit-heads --weights models/default/mcfg-net-full-rgbd.safetensors \
@@ -21,7 +22,7 @@ use crate::data::SplitKind;
 use crate::error::{Error, Result};
 use crate::model::build;
 use crate::model::card::card_path;
-use crate::train::refit::{add_source, Head, NormalEquations, RefitConfig, ANGLE_HEADS};
+use crate::train::refit::{add_source, Head, NormalEquations, RefitConfig, HEADS};
 
 #[derive(Args, Debug)]
 pub struct RefitHeadsArgs {
@@ -42,9 +43,33 @@ pub struct RefitHeadsArgs {
     /// weight).
     #[arg(long, default_value_t = RefitConfig::default().background_stride)]
     pub background_stride: usize,
+    /// Which heads to solve, comma-separated from cos, sin and width; the
+    /// others keep their weights.
+    #[arg(long, default_value = "cos,sin")]
+    pub heads: String,
     /// The weights to write (their card beside them).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// The short names `--heads` takes, in [`HEADS`] order.
+const HEAD_NAMES: [&str; 3] = ["cos", "sin", "width"];
+
+/// Which of [`HEADS`] `--heads` selects; an unknown, repeated or missing name
+/// is refused.
+fn selected_heads(text: &str) -> Result<[bool; 3]> {
+    let mut chosen = [false; 3];
+    for name in text.split(',').map(str::trim) {
+        let i = HEAD_NAMES.iter().position(|n| *n == name).ok_or_else(|| {
+            Error::invalid(format!(
+                "--heads: unknown head {name:?} (choose from cos, sin, width)"
+            ))
+        })?;
+        if std::mem::replace(&mut chosen[i], true) {
+            return Err(Error::invalid(format!("--heads: {name} named twice")));
+        }
+    }
+    Ok(chosen)
 }
 
 pub fn run(a: RefitHeadsArgs) -> Result<()> {
@@ -61,6 +86,7 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
     if cfg.background_stride == 0 {
         return Err(Error::invalid("--background-stride must be at least 1"));
     }
+    let chosen = selected_heads(&a.heads)?;
     let split: SplitKind = a.frames.split.parse()?;
     let mut card = a.model.resolve()?;
     let weights = a.model.weights_file("refit-heads")?;
@@ -78,7 +104,7 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
         };
         Head::from_tensors(&get("weight")?, &get("bias")?)
     };
-    let old = [head(ANGLE_HEADS[0])?, head(ANGLE_HEADS[1])?];
+    let old = [head(HEADS[0])?, head(HEADS[1])?, head(HEADS[2])?];
     let net = build(
         &spec,
         VarBuilder::from_tensors(tensors.clone(), DType::F32, &device),
@@ -101,9 +127,16 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
         })?;
     }
     eprintln!();
-    let new = eq.solve(cfg.ridge)?;
+    let solved = eq.solve(cfg.ridge)?;
+    let new: [Head; 3] =
+        std::array::from_fn(|i| if chosen[i] { &solved[i] } else { &old[i] }.clone());
     let (before, after) = (eq.mean_squared_error(&old), eq.mean_squared_error(&new));
-    for (name, head) in ANGLE_HEADS.iter().zip(&new) {
+    for (name, head) in HEADS
+        .iter()
+        .zip(&new)
+        .zip(chosen)
+        .filter_map(|(h, c)| c.then_some(h))
+    {
         let (w, b) = head.tensors()?;
         for (k, t) in [("weight", w), ("bias", b)] {
             let key = format!("{name}.{k}");
@@ -113,32 +146,49 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
     }
     candle_core::safetensors::save(&tensors, &a.out)?;
 
+    let names: Vec<&str> = HEADS
+        .iter()
+        .zip(chosen)
+        .filter_map(|(h, c)| c.then_some(*h))
+        .collect();
     let what = format!(
-        "cos_output and sin_output refitted by least squares (graspd refit-heads, \
+        "{} refitted by least squares (graspd refit-heads, \
          background weight {}, one background pixel in {}) on the deployment views of \
          {} frames ({}), from {}; every other weight unchanged",
+        match names.split_last() {
+            Some((last, [])) => last.to_string(),
+            Some((last, rest)) => format!("{} and {last}", rest.join(", ")),
+            None => String::new(),
+        },
         cfg.background_weight,
         cfg.background_stride,
         eq.frames,
         a.frames.describe(&a.datasets, &split),
         weights.display()
     );
-    card.record_change("angle_heads", what);
+    // The angle-only refit keeps the key earlier cards have.
+    let key = if chosen[2] {
+        "refit_heads"
+    } else {
+        "angle_heads"
+    };
+    card.record_change(key, what);
     card.save(&card_path(&a.out))?;
+    let per_head = |f: &dyn Fn(usize) -> String| -> String {
+        (0..3)
+            .filter(|&i| chosen[i])
+            .map(|i| format!("{} {}", HEAD_NAMES[i], f(i)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     println!(
-        "{} frames: {} grasp pixels, {} background pixels; mean squared error cos {:.4} -> {:.4}, \
-         sin {:.4} -> {:.4}; weight norm cos {:.3} -> {:.3}, sin {:.3} -> {:.3}; wrote {}",
+        "{} frames: {} grasp pixels, {} background pixels; mean squared error {}; \
+         weight norm {}; wrote {}",
         eq.frames,
         eq.grasp_pixels,
         eq.background_pixels,
-        before[0],
-        after[0],
-        before[1],
-        after[1],
-        old[0].norm(),
-        new[0].norm(),
-        old[1].norm(),
-        new[1].norm(),
+        per_head(&|i| format!("{:.4} -> {:.4}", before[i], after[i])),
+        per_head(&|i| format!("{:.3} -> {:.3}", old[i].norm(), new[i].norm())),
         a.out.display()
     );
     Ok(())

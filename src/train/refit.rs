@@ -17,6 +17,13 @@
 //! weight as all of them at `background_weight`, at a `stride`-th of the cost.
 //! A little background weight keeps the angle small off the objects, where
 //! the served angle smoothing reads it at the edge of a grasp region.
+//!
+//! The width head (`width_output`) is the same kind of 1x1 head, so the same
+//! normal equations solve it too when asked (`--heads cos,sin,width`). Why:
+//! a fine-tune can leave the trunk's angle better and its width worse; run
+//! 35's epoch 4 predicted openings about 1.6x the labels' on held-out synthetic
+//! scenes, and the thin synthetic rectangles (jaw 0.02 m) then miss the IoU
+//! of 0.25 at the right place and angle (`models/checkpoints/runs-37-38.md`).
 
 use candle_core::Tensor;
 
@@ -25,8 +32,12 @@ use super::{FullAug, SampleSource};
 use crate::error::{Error, Result};
 use crate::model::{GraspNet, ModelSpec};
 
-/// The heads this refit solves, in the order of [`NormalEquations::solve`].
-pub const ANGLE_HEADS: [&str; 2] = ["cos_output", "sin_output"];
+/// The heads this refit can solve, in the order of [`NormalEquations::solve`]
+/// and of the target planes [`NormalEquations::add_frame`] takes.
+pub const HEADS: [&str; 3] = ["cos_output", "sin_output", "width_output"];
+
+/// How many heads [`HEADS`] names.
+pub const HEAD_COUNT: usize = HEADS.len();
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RefitConfig {
@@ -86,16 +97,17 @@ impl Head {
     }
 }
 
-/// The weighted normal equations `A = sum w x x^T`, `b = sum w x y` of both
-/// angle targets, over feature vectors `x` with a trailing 1 (the bias).
+/// The weighted normal equations `A = sum w x x^T`, `b = sum w x y` of the
+/// three targets of [`HEADS`], over feature vectors `x` with a trailing 1
+/// (the bias). `A` is shared: the pixels and their weights are the same.
 #[derive(Clone, Debug)]
 pub struct NormalEquations {
     dim: usize,
     /// Upper triangle, row-major `dim x dim`; mirrored when solved.
     ata: Vec<f64>,
-    atb: [Vec<f64>; 2],
+    atb: [Vec<f64>; HEAD_COUNT],
     /// `sum w y^2` of each target, for the fit's error.
-    yty: [f64; 2],
+    yty: [f64; HEAD_COUNT],
     weight_sum: f64,
     pub grasp_pixels: usize,
     pub background_pixels: usize,
@@ -108,8 +120,8 @@ impl NormalEquations {
         NormalEquations {
             dim,
             ata: vec![0.0; dim * dim],
-            atb: [vec![0.0; dim], vec![0.0; dim]],
-            yty: [0.0; 2],
+            atb: std::array::from_fn(|_| vec![0.0; dim]),
+            yty: [0.0; HEAD_COUNT],
             weight_sum: 0.0,
             grasp_pixels: 0,
             background_pixels: 0,
@@ -118,17 +130,17 @@ impl NormalEquations {
     }
 
     /// One frame: `features` is `D` planes of `pos.len()` pixels, channel
-    /// first; `pos`, `cos` and `sin` are the frame's target planes.
+    /// first; `pos` and `targets` (cos 2θ, sin 2θ, width, as [`HEADS`]) are
+    /// the frame's target planes.
     pub fn add_frame(
         &mut self,
         features: &[f32],
         pos: &[f32],
-        cos: &[f32],
-        sin: &[f32],
+        targets: [&[f32]; HEAD_COUNT],
         cfg: &RefitConfig,
     ) -> Result<()> {
         let (d, plane) = (self.dim - 1, pos.len());
-        if features.len() != d * plane || cos.len() != plane || sin.len() != plane {
+        if features.len() != d * plane || targets.iter().any(|t| t.len() != plane) {
             return Err(Error::invalid(format!(
                 "refit: {} features for {d} channels of {plane} pixels",
                 features.len()
@@ -156,11 +168,13 @@ impl NormalEquations {
                 for (a, &xc) in row[r..].iter_mut().zip(&x[r..]) {
                     *a += wr * xc;
                 }
-                self.atb[0][r] += wr * cos[px] as f64;
-                self.atb[1][r] += wr * sin[px] as f64;
+                for (atb, t) in self.atb.iter_mut().zip(&targets) {
+                    atb[r] += wr * t[px] as f64;
+                }
             }
-            self.yty[0] += w * (cos[px] as f64).powi(2);
-            self.yty[1] += w * (sin[px] as f64).powi(2);
+            for (yty, t) in self.yty.iter_mut().zip(&targets) {
+                *yty += w * (t[px] as f64).powi(2);
+            }
             self.weight_sum += w;
         }
         self.frames += 1;
@@ -175,8 +189,8 @@ impl NormalEquations {
         })
     }
 
-    /// The least-squares `cos_output` and `sin_output` heads.
-    pub fn solve(&self, ridge: f64) -> Result<[Head; 2]> {
+    /// The least-squares heads of [`HEADS`], in that order.
+    pub fn solve(&self, ridge: f64) -> Result<[Head; HEAD_COUNT]> {
         if self.grasp_pixels == 0 {
             return Err(Error::invalid(
                 "refit: no grasp pixel in the frames (do they have labels?)",
@@ -197,12 +211,12 @@ impl NormalEquations {
                 bias: sol[d] as f32,
             }
         };
-        Ok([head(0), head(1)])
+        Ok(std::array::from_fn(head))
     }
 
-    /// The weighted mean squared error of `heads` (cos, sin) over the pixels
-    /// added: `(w^T A w - 2 w^T b + y^T y) / sum w` for each.
-    pub fn mean_squared_error(&self, heads: &[Head; 2]) -> [f64; 2] {
+    /// The weighted mean squared error of `heads` (in [`HEADS`] order) over
+    /// the pixels added: `(w^T A w - 2 w^T b + y^T y) / sum w` for each.
+    pub fn mean_squared_error(&self, heads: &[Head; HEAD_COUNT]) -> [f64; HEAD_COUNT] {
         let m = self.matrix();
         std::array::from_fn(|t| {
             let mut v: Vec<f64> = heads[t].weight.iter().map(|&x| x as f64).collect();
@@ -253,7 +267,7 @@ pub fn add_source(
         }
         let f: Vec<f32> = f.flatten_all()?.to_vec1()?;
         let t = &p.targets;
-        eq.add_frame(&f, &t.pos, &t.cos, &t.sin, cfg)?;
+        eq.add_frame(&f, &t.pos, [&t.cos, &t.sin, &t.width], cfg)?;
         progress();
     }
     Ok(frames.len())
@@ -293,6 +307,10 @@ mod tests {
                 weight: vec![-0.3, 0.0, 1.5, 0.7, -0.2],
                 bias: -0.05,
             },
+            Head {
+                weight: vec![0.02, 0.1, 0.0, -0.04, 0.03],
+                bias: 0.2,
+            },
         ];
         let f = features(d, plane, 3);
         // Grasp pixels follow the true heads; the background is noise that a
@@ -315,8 +333,8 @@ mod tests {
             ..RefitConfig::default()
         };
         let mut eq = NormalEquations::new(d);
-        eq.add_frame(&f, &pos, &target(&truth[0]), &target(&truth[1]), &cfg)
-            .unwrap();
+        let [cos, sin, width] = truth.each_ref().map(target);
+        eq.add_frame(&f, &pos, [&cos, &sin, &width], &cfg).unwrap();
         assert_eq!((eq.grasp_pixels, eq.background_pixels), (134, 0));
         let got = eq.solve(cfg.ridge).unwrap();
         for (g, t) in got.iter().zip(&truth) {
@@ -326,14 +344,14 @@ mod tests {
             assert!((g.bias - t.bias).abs() < 1e-4);
         }
         let err = eq.mean_squared_error(&got);
-        assert!(err[0] < 1e-8 && err[1] < 1e-8, "{err:?}");
+        assert!(err.iter().all(|&e| e < 1e-8), "{err:?}");
         // Any other head fits worse.
         let zero = Head {
             weight: vec![0.0; d],
             bias: 0.0,
         };
-        let worse = eq.mean_squared_error(&[zero.clone(), zero]);
-        assert!(worse[0] > 0.1 && worse[1] > 0.1, "{worse:?}");
+        let worse = eq.mean_squared_error(&[zero.clone(), zero.clone(), zero]);
+        assert!(worse.iter().all(|&e| e > 0.01), "{worse:?}");
     }
 
     #[test]
@@ -343,13 +361,14 @@ mod tests {
         let pos: Vec<f32> = (0..plane).map(|p| (p % 5 == 1) as u8 as f32).collect();
         let cos: Vec<f32> = (0..plane).map(|p| (p as f32 * 0.1).cos()).collect();
         let sin: Vec<f32> = (0..plane).map(|p| (p as f32 * 0.1).sin()).collect();
+        let width: Vec<f32> = (0..plane).map(|p| (p % 13) as f32 / 50.0).collect();
         let cfg = RefitConfig {
             background_weight: 0.2,
             background_stride: 7,
             ridge: 1e-3,
         };
         let mut eq = NormalEquations::new(d);
-        eq.add_frame(&f, &pos, &cos, &sin, &cfg).unwrap();
+        eq.add_frame(&f, &pos, [&cos, &sin, &width], &cfg).unwrap();
         // Background pixels: multiples of 7 that are not grasp pixels.
         let bg = (0..plane).filter(|p| p % 7 == 0 && p % 5 != 1).count();
         assert_eq!((eq.grasp_pixels, eq.background_pixels), (42, bg));
@@ -357,7 +376,7 @@ mod tests {
             weight: vec![0.3, -0.2, 0.9],
             bias: 0.05,
         };
-        let (mut sse, mut wsum) = ([0f64; 2], 0f64);
+        let (mut sse, mut wsum) = ([0f64; 3], 0f64);
         for p in 0..plane {
             let w = if pos[p] > 0.0 {
                 1.0
@@ -369,36 +388,38 @@ mod tests {
             let e = apply(&h, &f, plane, p) as f64;
             sse[0] += w * (e - cos[p] as f64).powi(2);
             sse[1] += w * (e - sin[p] as f64).powi(2);
+            sse[2] += w * (e - width[p] as f64).powi(2);
             wsum += w;
         }
-        let got = eq.mean_squared_error(&[h.clone(), h]);
-        for t in 0..2 {
+        let got = eq.mean_squared_error(&[h.clone(), h.clone(), h]);
+        for t in 0..3 {
             assert!((got[t] - sse[t] / wsum).abs() < 1e-6, "{got:?}");
         }
         // The solution is never worse than those heads.
         let best = eq.mean_squared_error(&eq.solve(cfg.ridge).unwrap());
-        assert!(best[0] <= got[0] && best[1] <= got[1]);
+        assert!(
+            best.iter().zip(&got).all(|(b, g)| b <= g),
+            "{best:?} {got:?}"
+        );
     }
 
     #[test]
     fn frames_without_a_grasp_pixel_cannot_be_refitted() {
         let mut eq = NormalEquations::new(2);
         let f = features(2, 16, 1);
-        eq.add_frame(
-            &f,
-            &[0.0; 16],
-            &[1.0; 16],
-            &[0.0; 16],
-            &RefitConfig::default(),
-        )
-        .unwrap();
+        let (one, zero) = ([1.0; 16], [0.0; 16]);
+        eq.add_frame(&f, &zero, [&one, &zero, &zero], &RefitConfig::default())
+            .unwrap();
         assert!(eq.solve(1e-3).is_err());
         assert!(eq
+            .add_frame(&f[..8], &zero, [&zero; 3], &RefitConfig::default())
+            .is_err());
+        // A target plane of the wrong size is refused too.
+        assert!(eq
             .add_frame(
-                &f[..8],
-                &[0.0; 16],
-                &[0.0; 16],
-                &[0.0; 16],
+                &f,
+                &zero,
+                [&zero, &zero, &one[..8]],
                 &RefitConfig::default()
             )
             .is_err());

@@ -1,5 +1,6 @@
 //! `graspd refit-heads` as a user runs it, on tiny datasets written here with
-//! randomly initialised MCFG-Net weights: only the two angle heads change,
+//! randomly initialised MCFG-Net weights: only the heads asked for change
+//! (the two angle heads by default, the width head with `--heads`),
 //! the fit of the labels improves by the command's own account, the result
 //! loads in `graspd eval`, and misuse fails in one line. Also that the
 //! features it solves over are exactly what MCFG-Net's heads read.
@@ -50,15 +51,25 @@ fn before_after(stdout: &str, label: &str) -> (f64, f64) {
     (a, b)
 }
 
-#[test]
-fn only_the_angle_heads_change_and_they_fit_the_labels_better() {
-    let (root, c, j) = datasets("refit-heads");
+/// Random MCFG-Net weights and a refit of them on [`datasets`] with `extra`
+/// flags: the summary line and the weights before and after.
+fn refit(
+    name: &str,
+    extra: &[&str],
+) -> (
+    String,
+    std::collections::HashMap<String, Tensor>,
+    std::collections::HashMap<String, Tensor>,
+    PathBuf,
+    String,
+) {
+    let (root, c, j) = datasets(name);
     let spec = ModelSpec::preset(Arch::McfgNet);
     let (varmap, _) = build_random(&spec, &Device::Cpu).unwrap();
     let w = root.join("random.safetensors");
     save_varmap(&varmap, &w).unwrap();
     let out = root.join("refit.safetensors");
-    let run = graspd(&[
+    let mut args = vec![
         "refit-heads",
         "--weights",
         s(&w),
@@ -70,8 +81,10 @@ fn only_the_angle_heads_change_and_they_fit_the_labels_better() {
         "2",
         "--out",
         s(&out),
-    ]);
-    let stdout = String::from_utf8_lossy(&run.stdout);
+    ];
+    args.extend(extra);
+    let run = graspd(&args);
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
     assert!(
         run.status.success(),
         "{}",
@@ -79,26 +92,40 @@ fn only_the_angle_heads_change_and_they_fit_the_labels_better() {
     );
     // --limit 2: two Cornell frames and the two Jacquard ones.
     assert!(stdout.starts_with("4 frames: "), "{stdout}");
-    for head in ["mean squared error cos ", ", sin "] {
-        let (before, after) = before_after(&stdout, head);
-        assert!(after.is_finite() && after < before, "{head}: {stdout}");
-    }
+    (stdout, load(&w), load(&out), out, c)
+}
 
-    let (before, after) = (load(&w), load(&out));
+/// Exactly the heads whose names start with one of `changed` differ.
+fn assert_only_changed(
+    before: &std::collections::HashMap<String, Tensor>,
+    after: &std::collections::HashMap<String, Tensor>,
+    changed: &[&str],
+) {
     assert_eq!(before.len(), after.len());
-    for (name, t) in &before {
+    for (name, t) in before {
         let (a, b) = (values(t), values(&after[name]));
-        if name.starts_with("cos_output.") || name.starts_with("sin_output.") {
+        if changed.iter().any(|h| name.starts_with(&format!("{h}."))) {
             assert_ne!(a, b, "{name} was not refitted");
             assert!(b.iter().all(|v| v.is_finite()), "{name}: {b:?}");
         } else {
             assert_eq!(a, b, "{name} must not change");
         }
     }
+}
+
+#[test]
+fn only_the_angle_heads_change_and_they_fit_the_labels_better() {
+    let (stdout, before, after, out, c) = refit("refit-heads", &[]);
+    for head in ["mean squared error cos ", ", sin "] {
+        let (before, after) = before_after(&stdout, head);
+        assert!(after.is_finite() && after < before, "{head}: {stdout}");
+    }
+    assert!(!stdout.contains("width"), "{stdout}");
+    assert_only_changed(&before, &after, &["cos_output", "sin_output"]);
     let card = ModelCard::load_toml(&card_path(&out)).unwrap();
     assert!(
         card.source
-            .contains("refitted by least squares (graspd refit-heads, background weight 0.05")
+            .contains("cos_output and sin_output refitted by least squares (graspd refit-heads, background weight 0.05")
             && card.source.contains("of 4 frames"),
         "{}",
         card.source
@@ -108,6 +135,37 @@ fn only_the_angle_heads_change_and_they_fit_the_labels_better() {
         eval.status.success(),
         "{}",
         String::from_utf8_lossy(&eval.stderr)
+    );
+}
+
+#[test]
+fn the_width_head_is_refitted_when_asked_and_alone_if_asked_alone() {
+    let (stdout, before, after, out, _) = refit("refit-heads-width", &["--heads", "width"]);
+    let (b, a) = before_after(&stdout, "mean squared error width ");
+    assert!(a.is_finite() && a < b, "{stdout}");
+    assert!(
+        !stdout.contains(" cos ") && !stdout.contains(" sin "),
+        "{stdout}"
+    );
+    assert_only_changed(&before, &after, &["width_output"]);
+    let card = ModelCard::load_toml(&card_path(&out)).unwrap();
+    let training = card.training.as_ref().expect("a [training] table");
+    assert!(
+        training["refit_heads"]
+            .as_str()
+            .is_some_and(|t| t.starts_with("width_output refitted by least squares")),
+        "{training:?}"
+    );
+
+    let (stdout, before, after, _, _) = refit("refit-heads-all", &["--heads", "cos,sin,width"]);
+    for head in ["mean squared error cos ", ", sin ", ", width "] {
+        let (b, a) = before_after(&stdout, head);
+        assert!(a.is_finite() && a < b, "{head}: {stdout}");
+    }
+    assert_only_changed(
+        &before,
+        &after,
+        &["cos_output", "sin_output", "width_output"],
     );
 }
 
@@ -170,6 +228,14 @@ fn networks_without_one_by_one_heads_and_bad_flags_fail_in_one_line() {
             "--background-weight must be",
         ),
         (vec![], "refit-heads writes new weights from a file"),
+        (
+            vec!["--weights", s(&w), "--heads", "cos,angle"],
+            "--heads: unknown head \"angle\"",
+        ),
+        (
+            vec!["--weights", s(&w), "--heads", "sin,sin"],
+            "--heads: sin named twice",
+        ),
     ] {
         let mut args: Vec<&str> = base.to_vec();
         args.extend(&extra);
