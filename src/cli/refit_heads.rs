@@ -22,7 +22,7 @@ use crate::data::SplitKind;
 use crate::error::{Error, Result};
 use crate::model::build;
 use crate::model::card::card_path;
-use crate::train::refit::{add_source, Head, NormalEquations, RefitConfig, HEADS};
+use crate::train::refit::{add_source, Head, NormalEquations, RefitConfig, HEADS, HEAD_COUNT};
 
 #[derive(Args, Debug)]
 pub struct RefitHeadsArgs {
@@ -52,19 +52,23 @@ pub struct RefitHeadsArgs {
     pub out: PathBuf,
 }
 
-/// The short names `--heads` takes, in [`HEADS`] order.
-const HEAD_NAMES: [&str; 3] = ["cos", "sin", "width"];
+/// The name `--heads` takes for head `i` of [`HEADS`]: `cos_output` is `cos`.
+fn short_name(i: usize) -> &'static str {
+    HEADS[i].trim_end_matches("_output")
+}
 
 /// Which of [`HEADS`] `--heads` selects; an unknown, repeated or missing name
 /// is refused.
-fn selected_heads(text: &str) -> Result<[bool; 3]> {
-    let mut chosen = [false; 3];
+fn selected_heads(text: &str) -> Result<[bool; HEAD_COUNT]> {
+    let mut chosen = [false; HEAD_COUNT];
     for name in text.split(',').map(str::trim) {
-        let i = HEAD_NAMES.iter().position(|n| *n == name).ok_or_else(|| {
-            Error::invalid(format!(
-                "--heads: unknown head {name:?} (choose from cos, sin, width)"
-            ))
-        })?;
+        let i = (0..HEAD_COUNT)
+            .find(|&i| short_name(i) == name)
+            .ok_or_else(|| {
+                Error::invalid(format!(
+                    "--heads: unknown head {name:?} (choose from cos, sin, width)"
+                ))
+            })?;
         if std::mem::replace(&mut chosen[i], true) {
             return Err(Error::invalid(format!("--heads: {name} named twice")));
         }
@@ -87,6 +91,7 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
         return Err(Error::invalid("--background-stride must be at least 1"));
     }
     let chosen = selected_heads(&a.heads)?;
+    let picked: Vec<usize> = (0..HEAD_COUNT).filter(|&i| chosen[i]).collect();
     let split: SplitKind = a.frames.split.parse()?;
     let mut card = a.model.resolve()?;
     let weights = a.model.weights_file("refit-heads")?;
@@ -104,7 +109,7 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
         };
         Head::from_tensors(&get("weight")?, &get("bias")?)
     };
-    let old = [head(HEADS[0])?, head(HEADS[1])?, head(HEADS[2])?];
+    let old: [Head; HEAD_COUNT] = [head(HEADS[0])?, head(HEADS[1])?, head(HEADS[2])?];
     let net = build(
         &spec,
         VarBuilder::from_tensors(tensors.clone(), DType::F32, &device),
@@ -128,29 +133,20 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
     }
     eprintln!();
     let solved = eq.solve(cfg.ridge)?;
-    let new: [Head; 3] =
+    let new: [Head; HEAD_COUNT] =
         std::array::from_fn(|i| if chosen[i] { &solved[i] } else { &old[i] }.clone());
     let (before, after) = (eq.mean_squared_error(&old), eq.mean_squared_error(&new));
-    for (name, head) in HEADS
-        .iter()
-        .zip(&new)
-        .zip(chosen)
-        .filter_map(|(h, c)| c.then_some(h))
-    {
-        let (w, b) = head.tensors()?;
+    for &i in &picked {
+        let (w, b) = new[i].tensors()?;
         for (k, t) in [("weight", w), ("bias", b)] {
-            let key = format!("{name}.{k}");
+            let key = format!("{}.{k}", HEADS[i]);
             let dtype = tensors[&key].dtype();
             tensors.insert(key, t.to_dtype(dtype)?);
         }
     }
     candle_core::safetensors::save(&tensors, &a.out)?;
 
-    let names: Vec<&str> = HEADS
-        .iter()
-        .zip(chosen)
-        .filter_map(|(h, c)| c.then_some(*h))
-        .collect();
+    let names: Vec<&str> = picked.iter().map(|&i| HEADS[i]).collect();
     let what = format!(
         "{} refitted by least squares (graspd refit-heads, \
          background weight {}, one background pixel in {}) on the deployment views of \
@@ -175,9 +171,9 @@ pub fn run(a: RefitHeadsArgs) -> Result<()> {
     card.record_change(key, what);
     card.save(&card_path(&a.out))?;
     let per_head = |f: &dyn Fn(usize) -> String| -> String {
-        (0..3)
-            .filter(|&i| chosen[i])
-            .map(|i| format!("{} {}", HEAD_NAMES[i], f(i)))
+        picked
+            .iter()
+            .map(|&i| format!("{} {}", short_name(i), f(i)))
             .collect::<Vec<_>>()
             .join(", ")
     };

@@ -162,18 +162,19 @@ impl NormalEquations {
             for (c, v) in x.iter_mut().take(d).enumerate() {
                 *v = features[c * plane + px] as f64;
             }
+            let y = targets.map(|t| t[px] as f64);
             for r in 0..self.dim {
                 let wr = w * x[r];
                 let row = &mut self.ata[r * self.dim..(r + 1) * self.dim];
                 for (a, &xc) in row[r..].iter_mut().zip(&x[r..]) {
                     *a += wr * xc;
                 }
-                for (atb, t) in self.atb.iter_mut().zip(&targets) {
-                    atb[r] += wr * t[px] as f64;
+                for (atb, &y) in self.atb.iter_mut().zip(&y) {
+                    atb[r] += wr * y;
                 }
             }
-            for (yty, t) in self.yty.iter_mut().zip(&targets) {
-                *yty += w * (t[px] as f64).powi(2);
+            for (yty, &y) in self.yty.iter_mut().zip(&y) {
+                *yty += w * y * y;
             }
             self.weight_sum += w;
         }
