@@ -384,61 +384,83 @@ pub(crate) fn forward(x: &[f32], g: &Geom, w: &Packed, epi: &dyn Epilogue) {
 /// Weight gradient of the engine conv: `dw[tap][o][c] = sum G[n,o,gy,gx] *
 /// xpad[n,c,gy+a*dh,gx+b*dw]`, with `grad` `[n, o, gh, gw]`. Bands of output
 /// rows are the reduction chunks, so each stays in cache for all taps.
+/// Long kernel rows take `grad_weight_rows` where a tile kernel runs.
 pub(crate) fn grad_weight(x: &[f32], g: &Geom, grad: &[f32], o: usize) -> Vec<f32> {
     let xp = padded(x, g);
-    let xp: &[f32] = &xp;
+    if super::grad_weight_rows::applies(g, o) {
+        return super::grad_weight_rows::grad_weight(&xp, g, grad, o);
+    }
+    grad_weight_gemm(&xp, g, grad, o)
+}
+
+/// [`grad_weight`] as one GEMM per tap over each band, from the padded input.
+pub(crate) fn grad_weight_gemm(xp: &[f32], g: &Geom, grad: &[f32], o: usize) -> Vec<f32> {
     let (kc, wp, plane, taps) = (g.kc(), g.wp(), g.plane(), g.taps());
     let row_bytes = 4 * wp * (o + kc);
+    sum_over_bands(g, row_bytes, taps * o * kc, |acc, n, gy0, rows| {
+        let cols = rows * wp;
+        with_scratch(o * cols, |gb| {
+            // The band of the gradient at the padded row width, zero in
+            // the garbage columns so they contribute nothing.
+            for oi in 0..o {
+                let src = &grad[((n * o + oi) * g.gh + gy0) * g.gw..];
+                let dst = &mut gb[oi * cols..][..cols];
+                for rr in 0..rows {
+                    let d = &mut dst[rr * wp..][..wp];
+                    d[..g.gw].copy_from_slice(&src[rr * g.gw..][..g.gw]);
+                    d[g.gw..].fill(0.0);
+                }
+            }
+            let img = &xp[n * kc * plane..];
+            for a in 0..g.kh {
+                for b in 0..g.kw {
+                    let tap = a * g.kw + b;
+                    let off = (gy0 + a * g.dh) * wp + b * g.dw;
+                    // SAFETY: as in `forward`; acc has taps * o * kc elements.
+                    unsafe {
+                        sgemm(
+                            o,
+                            kc,
+                            cols,
+                            acc[tap * o * kc..].as_mut_ptr(),
+                            kc as isize,
+                            1,
+                            true,
+                            gb.as_ptr(),
+                            cols as isize,
+                            1,
+                            img[off..].as_ptr(),
+                            1,
+                            plane as isize,
+                            Parallelism::None,
+                        )
+                    }
+                }
+            }
+        });
+    })
+}
+
+/// A weight gradient summed over bands of output rows: `band(acc, n, gy0,
+/// rows)` adds image `n`'s rows `gy0..gy0 + rows` into `acc` (`size` long),
+/// one accumulator per rayon task, the tasks' sums added at the end. Bands
+/// are sized from `row_bytes` per output row (`band_rows`), so each stays in
+/// cache while every tap reads it.
+pub(crate) fn sum_over_bands(
+    g: &Geom,
+    row_bytes: usize,
+    size: usize,
+    band: impl Fn(&mut [f32], usize, usize, usize) + Sync,
+) -> Vec<f32> {
     let r = band_rows(g.gh, g.n, row_bytes, 1 << 20);
     let nb = g.gh.div_ceil(r);
-    let size = taps * o * kc;
     (0..g.n * nb)
         .into_par_iter()
         .fold(
             || vec![0f32; size],
             |mut acc, t| {
                 let (n, gy0) = (t / nb, (t % nb) * r);
-                let rows = r.min(g.gh - gy0);
-                let cols = rows * wp;
-                with_scratch(o * cols, |gb| {
-                    // The band of the gradient at the padded row width, zero in
-                    // the garbage columns so they contribute nothing.
-                    for oi in 0..o {
-                        let src = &grad[((n * o + oi) * g.gh + gy0) * g.gw..];
-                        let dst = &mut gb[oi * cols..][..cols];
-                        for rr in 0..rows {
-                            let d = &mut dst[rr * wp..][..wp];
-                            d[..g.gw].copy_from_slice(&src[rr * g.gw..][..g.gw]);
-                            d[g.gw..].fill(0.0);
-                        }
-                    }
-                    let img = &xp[n * kc * plane..];
-                    for a in 0..g.kh {
-                        for b in 0..g.kw {
-                            let tap = a * g.kw + b;
-                            let off = (gy0 + a * g.dh) * wp + b * g.dw;
-                            // SAFETY: as in `forward`; acc has taps * o * kc elements.
-                            unsafe {
-                                sgemm(
-                                    o,
-                                    kc,
-                                    cols,
-                                    acc[tap * o * kc..].as_mut_ptr(),
-                                    kc as isize,
-                                    1,
-                                    true,
-                                    gb.as_ptr(),
-                                    cols as isize,
-                                    1,
-                                    img[off..].as_ptr(),
-                                    1,
-                                    plane as isize,
-                                    Parallelism::None,
-                                )
-                            }
-                        }
-                    }
-                });
+                band(&mut acc, n, gy0, r.min(g.gh - gy0));
                 acc
             },
         )

@@ -27,6 +27,7 @@ pub mod eltwise;
 mod engine;
 pub mod gates;
 mod gates_train;
+mod grad_weight_rows;
 mod micro;
 mod ops;
 mod pool;
