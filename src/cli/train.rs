@@ -124,6 +124,11 @@ pub struct TrainArgs {
     /// serving reads them only at the pos map's peak.
     #[arg(long, conflicts_with = "grasp_pixel_weight")]
     pub grasp_pixels_only: bool,
+    /// Multiply the ground-truth width term by W (1: the paper's loss). The
+    /// width target is the opening over --width-scale, so its errors are
+    /// small beside the angle terms'; W > 1 makes the opening learn faster.
+    #[arg(long, value_name = "W", default_value_t = 1.0)]
+    pub width_weight: f32,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -190,6 +195,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
             "--grasp-pixel-weight must be a finite number of at least 0",
         ));
     }
+    if !(a.width_weight.is_finite() && a.width_weight > 0.0) {
+        return Err(Error::invalid("--width-weight must be a positive number"));
+    }
+    cfg.width_weight = a.width_weight;
     cfg.grasp_terms = if a.grasp_pixels_only {
         train::step::GraspTerms::GraspPixelsOnly
     } else if a.grasp_pixel_weight > 0.0 {

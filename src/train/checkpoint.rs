@@ -74,6 +74,9 @@ pub struct Provenance {
     /// (`--grasp-pixels-only`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grasp_terms: Option<String>,
+    /// The factor on the width term (`--width-weight`), when not 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub width_weight: Option<f32>,
     /// Set when BatchNorm was frozen (`--freeze-batchnorm`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batchnorm: Option<String>,

@@ -173,6 +173,9 @@ pub struct TrainConfig {
     /// How the angle and width terms weigh the pixels (`step::GraspTerms`);
     /// every pixel alike is the paper's loss.
     pub grasp_terms: step::GraspTerms,
+    /// The factor on the ground-truth width term (`step::LossSettings`); 1
+    /// is the paper's loss.
+    pub width_weight: f32,
 }
 
 impl TrainConfig {
@@ -204,6 +207,7 @@ impl TrainConfig {
             freeze_batchnorm: false,
             peak_loss: None,
             grasp_terms: step::GraspTerms::AllPixels,
+            width_weight: 1.0,
         }
     }
 }

@@ -21,10 +21,36 @@ pub struct Batch {
     pub labelled: Vec<bool>,
     /// Each teacher's soft targets and the frames they cover.
     pub teachers: Vec<SoftTargets>,
+    /// What the loss is made of beyond the paper's terms: the run's, the
+    /// same for every batch.
+    pub loss: LossSettings,
+}
+
+/// A run's loss settings (`graspd train` flags); the default is the paper's
+/// loss: four smooth-L1 map terms of equal weight, every pixel alike.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossSettings {
     /// The top-1 term (`--peak-loss`), when the run has one.
     pub peak: Option<PeakLoss>,
     /// How the angle and width terms weigh each pixel.
     pub grasp_terms: GraspTerms,
+    /// The factor on the ground-truth width term (`--width-weight`).
+    ///
+    /// Why: the width target is the opening over the width scale (150 px),
+    /// so its errors are a tenth of the angle terms' and smooth-L1 is
+    /// quadratic there; the Jacquard failures of run 43 are openings 4-7x
+    /// too wide on thin objects (`models/checkpoints/runs-44-46.md`).
+    pub width_weight: f32,
+}
+
+impl Default for LossSettings {
+    fn default() -> Self {
+        LossSettings {
+            peak: None,
+            grasp_terms: GraspTerms::AllPixels,
+            width_weight: 1.0,
+        }
+    }
 }
 
 /// How the angle (cos, sin) and width terms of the ground-truth loss weigh
@@ -127,8 +153,7 @@ impl Batch {
             rects: vec![Vec::new(); n],
             labelled: vec![true; n],
             teachers: Vec::new(),
-            peak: None,
-            grasp_terms: GraspTerms::AllPixels,
+            loss: LossSettings::default(),
         }
     }
 }
@@ -285,7 +310,7 @@ pub fn train_step(
             .collect();
         // This slice's ground-truth terms, already weighted by its share.
         // The angle and width maps (1..4) may weigh the grasp pixels more.
-        let pixels = match b.grasp_terms {
+        let pixels = match b.loss.grasp_terms {
             GraspTerms::Weighted(gw) if gw > 0.0 && k > 0 => {
                 Some(((slice(&b.maps[0])? * gw as f64)? + 1.0)?)
             }
@@ -293,7 +318,7 @@ pub fn train_step(
         };
         let px = |m: usize| if m == 0 { None } else { pixels.as_ref() };
         let mut gt = Vec::with_capacity(4);
-        if b.grasp_terms == GraspTerms::GraspPixelsOnly && k > 0 {
+        if b.loss.grasp_terms == GraspTerms::GraspPixelsOnly && k > 0 {
             let w = Tensor::from_slice(&labelled_weights, n, device)?;
             let mask = slice(&b.maps[0])?.gt(0f64)?.to_dtype(DType::F32)?;
             for (m, (p, t)) in preds.iter().zip(&b.maps).enumerate() {
@@ -314,6 +339,11 @@ pub fn train_step(
                 gt.push(smooth_l1_pixels(p, &slice(t)?, Some(&w), px(m))?);
             }
         }
+        if b.loss.width_weight != 1.0 {
+            if let Some(w) = gt.get_mut(3) {
+                *w = (&*w * b.loss.width_weight as f64)?;
+            }
+        }
         let mut loss: Option<Tensor> = None;
         let mut add = |t: &Tensor| -> Result<()> {
             loss = Some(match loss.take() {
@@ -326,7 +356,7 @@ pub fn train_step(
             add(t)?;
             *v += scalar(t)?;
         }
-        if let (Some(peak), true) = (b.peak, labelled_total > 0) {
+        if let (Some(peak), true) = (b.loss.peak, labelled_total > 0) {
             let target = &b.maps[0][lo * plane..(lo + n) * plane];
             let w = &labelled_weights;
             if let Some((ce, entropy)) = peak_term(&out.pos, target, w, peak.temperature, device)? {
@@ -486,7 +516,7 @@ mod tests {
         spec.dropout = 0.0;
         let s = 16usize;
         // The same seeded network and batch, with the weight 0 and 10.
-        let step = |terms: GraspTerms| -> StepLoss {
+        let step_with = |terms: GraspTerms, width_weight: f32| -> StepLoss {
             let varmap = VarMap::new();
             let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
             let net = build(&spec, vb).unwrap();
@@ -500,9 +530,11 @@ mod tests {
             // Targets far from a fresh network's outputs on the grasp pixels.
             let far: Vec<f32> = grasp.iter().map(|g| 1.0 - 3.0 * g).collect();
             b.maps = [grasp.clone(), far.clone(), far, grasp];
-            b.grasp_terms = terms;
+            b.loss.grasp_terms = terms;
+            b.loss.width_weight = width_weight;
             train_step(&*net, &mut adam, &b, &spec, 2, &Device::Cpu).unwrap()
         };
+        let step = |terms: GraspTerms| step_with(terms, 1.0);
         let (zero, again, ten) = (
             step(GraspTerms::AllPixels),
             step(GraspTerms::Weighted(0.0)),
@@ -523,6 +555,11 @@ mod tests {
         // over the grasp pixels (37 of 256 in each frame), which the two
         // weighted runs give too: (T(10) - T(0)) / 10 is their error summed
         // over the grasp pixels, divided by all 512.
+        // The width weight scales the width term alone (one step: the
+        // same network, so every term before the update is the same).
+        let wide = step_with(GraspTerms::AllPixels, 10.0);
+        assert_eq!(wide.terms[..3], zero.terms[..3]);
+        assert!((wide.terms[3] - 10.0 * zero.terms[3]).abs() < 1e-6 * wide.terms[3]);
         let only = step(GraspTerms::GraspPixelsOnly);
         assert_eq!(only.terms[0], zero.terms[0], "the pos term is not masked");
         for m in 1..4 {

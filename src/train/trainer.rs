@@ -14,7 +14,7 @@ use super::augment::{prepare, Aug, Draw, Recipe};
 use super::checkpoint::{self, Provenance, RunState};
 use super::ema::WeightAverage;
 use super::report::{self, EpochRecord, Progress};
-use super::step::{train_step, Batch, GraspTerms, PeakLoss, SoftTargets};
+use super::step::{train_step, Batch, GraspTerms, LossSettings, SoftTargets};
 use super::teacher::Teacher;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
@@ -136,7 +136,7 @@ pub fn train(
         })
         .collect();
     let fingerprint = format!(
-        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}{}",
+        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}{}{}",
         spec.id(),
         spec.input_size,
         cfg.batch_size,
@@ -177,6 +177,11 @@ pub fn train(
         match cfg.grasp_terms {
             GraspTerms::AllPixels | GraspTerms::Weighted(0.0) => String::new(),
             t => format!(" {t}"),
+        },
+        if cfg.width_weight == 1.0 {
+            String::new()
+        } else {
+            format!(" width weight {}", cfg.width_weight)
         }
     );
     let dropout_seed = rng.next_u64();
@@ -301,26 +306,25 @@ fn run_epochs(
         let mut teacher_sum = 0f64;
         let mut peak_sum = 0f64;
         let step_clock = Instant::now();
+        let loss = LossSettings {
+            peak: cfg.peak_loss,
+            grasp_terms: cfg.grasp_terms,
+            width_weight: cfg.width_weight,
+        };
         std::thread::scope(|scope| -> Result<()> {
             let (tx, rx) = sync_channel::<Result<Batch>>(1);
             let plan = &batches;
             scope.spawn(move || {
                 for b in plan {
                     if tx
-                        .send(
-                            assemble(
-                                sources,
-                                b,
-                                spec,
-                                teachers,
-                                cfg.distill_on.as_deref(),
-                                cfg.peak_loss,
-                            )
-                            .map(|b| Batch {
-                                grasp_terms: cfg.grasp_terms,
-                                ..b
-                            }),
-                        )
+                        .send(assemble(
+                            sources,
+                            b,
+                            spec,
+                            teachers,
+                            cfg.distill_on.as_deref(),
+                            loss,
+                        ))
                         .is_err()
                     {
                         break;
@@ -409,6 +413,7 @@ fn run_epochs(
             },
             grasp_terms: (cfg.grasp_terms == GraspTerms::GraspPixelsOnly)
                 .then(|| cfg.grasp_terms.to_string()),
+            width_weight: (cfg.width_weight != 1.0).then_some(cfg.width_weight),
             batchnorm: cfg.freeze_batchnorm.then(|| {
                 "frozen: trained with the running statistics it started from, unchanged".into()
             }),
@@ -456,7 +461,7 @@ fn assemble(
     spec: &crate::model::ModelSpec,
     teachers: &[Teacher],
     distill_on: Option<&[usize]>,
-    peak: Option<PeakLoss>,
+    loss: LossSettings,
 ) -> Result<Batch> {
     let plane = spec.input_size * spec.input_size;
     let mut b = Batch {
@@ -466,8 +471,7 @@ fn assemble(
         rects: Vec::with_capacity(items.len()),
         labelled: Vec::with_capacity(items.len()),
         teachers: Vec::with_capacity(teachers.len()),
-        peak,
-        grasp_terms: GraspTerms::AllPixels,
+        loss,
     };
     let mut views = Vec::with_capacity(if teachers.is_empty() { 0 } else { items.len() });
     for it in items {
@@ -544,7 +548,7 @@ fn validate(
     };
     let mut correct = 0usize;
     for chunk in items.chunks(cfg.batch_size) {
-        let b = assemble(sources, chunk, spec, &[], None, None)?;
+        let b = assemble(sources, chunk, spec, &[], None, LossSettings::default())?;
         let x = Tensor::from_slice(&b.input, (b.n, spec.in_channels(), s, s), device)?;
         let out = net.forward_t(&x, false)?;
         for i in 0..b.n {

@@ -185,8 +185,7 @@ fn the_ground_truth_term_ignores_unlabelled_frames() {
             rects: vec![Vec::new(); 2],
             labelled,
             teachers,
-            peak: None,
-            grasp_terms: Default::default(),
+            loss: Default::default(),
         };
         train_step(&*net, &mut adam, &b, &s, 2, &Device::Cpu).unwrap()
     };
@@ -337,4 +336,39 @@ fn preview_augment_writes_one_png_per_sample() {
     assert_eq!((img.width(), img.height()), (5 * (36 + 4), 36));
     // No checkpoint: a preview does not train.
     assert!(!dir.join("last.safetensors").exists());
+}
+
+#[test]
+fn published_teachers_carry_their_licence_onto_the_card() {
+    let Some(shared) = graspd::shared::shared_dir_or_skip("published_teachers_carry_their_licence")
+    else {
+        return;
+    };
+    // GR-ConvNet3's JSON card states no licence (`../shared/README.md` does);
+    // GG-CNN2's Jacquard card states its own.
+    for (arch, file, licence) in [
+        (
+            Arch::GrConvNet3,
+            "grconvnet3-cornell-rgbd-ch16.safetensors",
+            "BSD-3-Clause",
+        ),
+        (
+            Arch::Ggcnn2,
+            "ggcnn2-jacquard-d.safetensors",
+            "UNKNOWN for these weights",
+        ),
+    ] {
+        let arg = TeacherArg {
+            arch,
+            weights: shared.join("weights").join(file),
+            weight: 1.0,
+            on: None,
+        };
+        let t = graspd::train::teacher::Teacher::load(&arg, &Device::Cpu).unwrap();
+        assert!(
+            t.describe.contains(&format!("licence: {licence}")),
+            "{}",
+            t.describe
+        );
+    }
 }
