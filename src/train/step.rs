@@ -37,9 +37,10 @@ pub struct LossSettings {
     /// The factor on the ground-truth width term (`--width-weight`).
     ///
     /// Why: the width target is the opening over the width scale (150 px),
-    /// so its errors are a tenth of the angle terms' and smooth-L1 is
-    /// quadratic there; the Jacquard failures of run 43 are openings 4-7x
-    /// too wide on thin objects (`models/checkpoints/runs-44-46.md`).
+    /// so its errors are small and sit in smooth-L1's quadratic part (the
+    /// term was about 1/25 of each angle term in run 44); the Jacquard
+    /// failures of run 43 are openings 2-8x too wide on thin objects
+    /// (`models/checkpoints/runs-44-46.md`).
     pub width_weight: f32,
 }
 
