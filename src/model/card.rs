@@ -138,6 +138,9 @@ impl ModelCard {
         let mut card = ModelCard::from_spec(&ModelSpec::preset(arch));
         if let Some(p) = existing(weights.with_extension("json")) {
             card.merge_published_json(&p)?;
+            if card.licence.is_empty() {
+                card.licence = known_licence(weights)?.unwrap_or_default().to_string();
+            }
         }
         Ok(card)
     }
@@ -192,6 +195,31 @@ impl ModelCard {
     }
 }
 
+/// Licences of published weights whose JSON card states none, keyed by the
+/// weights file's sha256. The GR-ConvNet3 card in `../shared/weights` has no
+/// licence key; `../shared/README.md` gives the licence of the repository the
+/// weights come from, so the card records that, saying where it came from.
+const LICENCES_BY_SHA256: &[(&str, &str)] = &[(
+    // grconvnet3-cornell-rgbd-ch16.safetensors (skumra/robotic-grasping @183c6f6)
+    "901e8c283a08ec661f78456f4f04c0e6510d12d894a59f6aa5dfd3d3a64c93d9",
+    "BSD-3-Clause, (c) 2019 Sulabh Kumra, MABL, RIT (from ../shared/README.md; \
+     the weights' JSON card states none)",
+)];
+
+/// The known licence of these exact weights, if the table has them.
+fn known_licence(weights: &Path) -> Result<Option<&'static str>> {
+    let bytes = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
+    let sha = super::embedded::hex_sha256(&bytes);
+    Ok(licence_by_sha256(&sha))
+}
+
+fn licence_by_sha256(sha256: &str) -> Option<&'static str> {
+    LICENCES_BY_SHA256
+        .iter()
+        .find(|(sha, _)| *sha == sha256)
+        .map(|(_, licence)| *licence)
+}
+
 /// `foo.safetensors` -> `foo.card.toml`.
 pub fn card_path(weights: &Path) -> PathBuf {
     weights.with_extension("card.toml")
@@ -199,4 +227,16 @@ pub fn card_path(weights: &Path) -> PathBuf {
 
 fn existing(p: PathBuf) -> Option<PathBuf> {
     p.is_file().then_some(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn licence_falls_back_to_the_known_one_for_those_weights() {
+        let gr = LICENCES_BY_SHA256[0].0;
+        assert!(licence_by_sha256(gr).unwrap().starts_with("BSD-3-Clause"));
+        assert_eq!(licence_by_sha256(&"0".repeat(64)), None);
+    }
 }

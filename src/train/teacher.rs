@@ -107,7 +107,11 @@ impl Teacher {
                 spec.id(),
                 arg.weights.display(),
                 sha256,
-                licence_of(&card, &sha256),
+                if card.licence.is_empty() {
+                    "not stated"
+                } else {
+                    &card.licence
+                },
                 arg.weight,
                 arg.on
                     .as_ref()
@@ -151,30 +155,6 @@ impl Teacher {
     }
 }
 
-/// Licences of published weights whose JSON card states none, keyed by the
-/// weights file's sha256. The GR-ConvNet3 card in `../shared/weights` has no
-/// licence key; `../shared/README.md` gives the licence of the repository the
-/// weights come from, so the student's card records that, saying where it
-/// came from, rather than "not stated".
-const LICENCES_BY_SHA256: &[(&str, &str)] = &[(
-    // grconvnet3-cornell-rgbd-ch16.safetensors (skumra/robotic-grasping @183c6f6)
-    "901e8c283a08ec661f78456f4f04c0e6510d12d894a59f6aa5dfd3d3a64c93d9",
-    "BSD-3-Clause, (c) 2019 Sulabh Kumra, MABL, RIT (from ../shared/README.md; \
-     the weights' JSON card states none)",
-)];
-
-/// The teacher's licence for the student's card: its own card's, else the
-/// known one for these exact weights, else "not stated".
-fn licence_of<'a>(card: &'a ModelCard, sha256: &str) -> &'a str {
-    if !card.licence.is_empty() {
-        return &card.licence;
-    }
-    LICENCES_BY_SHA256
-        .iter()
-        .find(|(sha, _)| *sha == sha256)
-        .map_or("not stated", |(_, licence)| licence)
-}
-
 fn sha256_file(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     Ok(crate::model::embedded::hex_sha256(&bytes))
@@ -183,18 +163,6 @@ fn sha256_file(path: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn licence_falls_back_to_the_known_one_for_those_weights() {
-        let mut card = ModelCard::from_spec(&ModelSpec::preset(Arch::GrConvNet3));
-        card.licence.clear();
-        let gr = LICENCES_BY_SHA256[0].0;
-        assert!(licence_of(&card, gr).starts_with("BSD-3-Clause"));
-        assert_eq!(licence_of(&card, &"0".repeat(64)), "not stated");
-        // The card's own licence wins over the table.
-        card.licence = "MIT".into();
-        assert_eq!(licence_of(&card, gr), "MIT");
-    }
 
     #[test]
     fn teacher_arguments() {
