@@ -57,7 +57,7 @@ enum Command {
     /// Serve detection over gRPC and HTTP until SIGINT/SIGTERM.
     Serve(serve::ServeArgs),
     /// Train a network with the paper's recipe (checkpoints, log, plots).
-    Train(train::TrainArgs),
+    Train(Box<train::TrainArgs>),
     /// Recompute a network's BatchNorm running statistics over frames as the
     /// service sees them (precise BN); writes new weights.
     BnStats(bn_stats::BnStatsArgs),
@@ -106,7 +106,7 @@ pub fn main() -> ExitCode {
         Command::ModelInfo(a) => model_info::run(a),
         Command::Load(a) => load::run(a),
         Command::Serve(a) => serve::run(a),
-        Command::Train(a) => train::run(a),
+        Command::Train(a) => train::run(*a),
         Command::BnStats(a) => bn_stats::run(a),
         Command::RefitHeads(a) => refit_heads::run(a),
         Command::Synth(a) => synth::run(a),

@@ -129,6 +129,15 @@ pub struct TrainArgs {
     /// small beside the angle terms'; W > 1 makes the opening learn faster.
     #[arg(long, value_name = "W", default_value_t = 1.0)]
     pub width_weight: f32,
+    /// Draw each grasp region at least PX network pixels long along the
+    /// opening (at most the whole opening); 0: a third of the opening, as
+    /// the reference. Thin grasps then count in the targets.
+    #[arg(long, value_name = "PX", default_value_t = 0.0)]
+    pub min_target_length: f32,
+    /// Draw the target rectangles widest first, so the narrowest opening is
+    /// the target where grasp regions overlap (reference: label order).
+    #[arg(long)]
+    pub narrowest_last: bool,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -199,6 +208,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
         return Err(Error::invalid("--width-weight must be a positive number"));
     }
     cfg.width_weight = a.width_weight;
+    if !(a.min_target_length.is_finite() && a.min_target_length >= 0.0) {
+        return Err(Error::invalid(
+            "--min-target-length must be a finite number of at least 0",
+        ));
+    }
+    cfg.target_style = train::targets::TargetStyle {
+        min_length_px: a.min_target_length,
+        narrowest_last: a.narrowest_last,
+    };
     cfg.grasp_terms = if a.grasp_pixels_only {
         train::step::GraspTerms::GraspPixelsOnly
     } else if a.grasp_pixel_weight > 0.0 {

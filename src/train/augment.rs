@@ -23,7 +23,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::augment_full::{jitter, place_view, warp, FullAug};
-use super::targets::{draw_targets, Targets};
+use super::targets::{draw_targets, TargetStyle, Targets};
 use crate::data::GraspRect;
 use crate::error::{Error, Result};
 use crate::image_io::{Frame, RgbImage};
@@ -165,6 +165,7 @@ pub fn prepare(
     pipeline: Pipeline,
     spec: &ModelSpec,
     draw: impl Into<Draw>,
+    style: TargetStyle,
 ) -> Result<Prepared> {
     let size = spec.input_size;
     let rects: Vec<GraspRect> = rects
@@ -174,7 +175,7 @@ pub fn prepare(
         .collect();
     let aug = match draw.into() {
         Draw::Reference(a) => a,
-        Draw::Full(f) => return prepare_full(frame, &rects, pipeline, spec, &f),
+        Draw::Full(f) => return prepare_full(frame, &rects, pipeline, spec, &f, style),
     };
     let (view, geometry, rects) = match pipeline {
         Pipeline::Cornell => {
@@ -190,7 +191,7 @@ pub fn prepare(
     let pre = preprocess(&view, spec.modality, size, &geometry)?;
     Ok(Prepared {
         input: pre.data,
-        targets: draw_targets(&rects, size, spec.width_scale),
+        targets: draw_targets(&rects, size, spec.width_scale, style),
         rects,
         view,
     })
@@ -205,6 +206,7 @@ fn prepare_full(
     pipeline: Pipeline,
     spec: &ModelSpec,
     aug: &FullAug,
+    style: TargetStyle,
 ) -> Result<Prepared> {
     let size = spec.input_size;
     let (base, rects) = match pipeline {
@@ -218,7 +220,7 @@ fn prepare_full(
     let pre = preprocess(&view, spec.modality, size, &InputGeometry::CenterCrop)?;
     Ok(Prepared {
         input: pre.data,
-        targets: draw_targets(&rects, size, spec.width_scale),
+        targets: draw_targets(&rects, size, spec.width_scale, style),
         rects,
         view,
     })

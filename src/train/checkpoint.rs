@@ -77,6 +77,10 @@ pub struct Provenance {
     /// The factor on the width term (`--width-weight`), when not 1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub width_weight: Option<f32>,
+    /// How the grasp regions were drawn (`--min-target-length`,
+    /// `--narrowest-last`), when not as the reference.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub targets: Option<String>,
     /// Set when BatchNorm was frozen (`--freeze-batchnorm`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batchnorm: Option<String>,

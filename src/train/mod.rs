@@ -176,6 +176,9 @@ pub struct TrainConfig {
     /// The factor on the ground-truth width term (`step::LossSettings`); 1
     /// is the paper's loss.
     pub width_weight: f32,
+    /// How the grasp regions of the target maps are drawn
+    /// (`targets::TargetStyle`); `REFERENCE` is the paper's code.
+    pub target_style: targets::TargetStyle,
 }
 
 impl TrainConfig {
@@ -208,6 +211,7 @@ impl TrainConfig {
             peak_loss: None,
             grasp_terms: step::GraspTerms::AllPixels,
             width_weight: 1.0,
+            target_style: targets::TargetStyle::REFERENCE,
         }
     }
 }

@@ -42,7 +42,14 @@ pub fn write_preview(
         let draw = cfg
             .augment
             .draw(src.pipeline(), &mut rng, size, cfg.deploy_views);
-        let p = prepare(&raw.frame, &raw.rects, src.pipeline(), spec, draw)?;
+        let p = prepare(
+            &raw.frame,
+            &raw.rects,
+            src.pipeline(),
+            spec,
+            draw,
+            cfg.target_style,
+        )?;
         let rects: Vec<DrawnGrasp> = p
             .rects
             .iter()

@@ -28,6 +28,7 @@
 use candle_core::Tensor;
 
 use super::augment::{prepare, Draw};
+use super::targets::TargetStyle;
 use super::{FullAug, SampleSource};
 use crate::error::{Error, Result};
 use crate::model::{GraspNet, ModelSpec};
@@ -251,7 +252,14 @@ pub fn add_source(
     });
     for &i in frames {
         let raw = source.load(i)?;
-        let p = prepare(&raw.frame, &raw.rects, source.pipeline(), spec, draw)?;
+        let p = prepare(
+            &raw.frame,
+            &raw.rects,
+            source.pipeline(),
+            spec,
+            draw,
+            TargetStyle::REFERENCE,
+        )?;
         let x = Tensor::from_slice(&p.input, (1, spec.in_channels(), s, s), &device)?;
         let f = net.head_features(&x)?.ok_or_else(|| {
             Error::invalid(format!(

@@ -15,6 +15,7 @@ use super::checkpoint::{self, Provenance, RunState};
 use super::ema::WeightAverage;
 use super::report::{self, EpochRecord, Progress};
 use super::step::{train_step, Batch, GraspTerms, LossSettings, SoftTargets};
+use super::targets::TargetStyle;
 use super::teacher::Teacher;
 use super::{init, SampleSource, TrainConfig};
 use crate::data::GraspRect;
@@ -136,7 +137,7 @@ pub fn train(
         })
         .collect();
     let fingerprint = format!(
-        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}{}{}",
+        "{} input {} batch {} base_lr {}{} seed {} split {} augment {} limit {:?} max_steps {:?} data [{}]{}{}{}{}{}",
         spec.id(),
         spec.input_size,
         cfg.batch_size,
@@ -182,6 +183,11 @@ pub fn train(
             String::new()
         } else {
             format!(" width weight {}", cfg.width_weight)
+        },
+        if cfg.target_style == TargetStyle::REFERENCE {
+            String::new()
+        } else {
+            format!(" targets: {}", cfg.target_style)
         }
     );
     let dropout_seed = rng.next_u64();
@@ -324,6 +330,7 @@ fn run_epochs(
                             teachers,
                             cfg.distill_on.as_deref(),
                             loss,
+                            cfg.target_style,
                         ))
                         .is_err()
                     {
@@ -414,6 +421,8 @@ fn run_epochs(
             grasp_terms: (cfg.grasp_terms == GraspTerms::GraspPixelsOnly)
                 .then(|| cfg.grasp_terms.to_string()),
             width_weight: (cfg.width_weight != 1.0).then_some(cfg.width_weight),
+            targets: (cfg.target_style != TargetStyle::REFERENCE)
+                .then(|| cfg.target_style.to_string()),
             batchnorm: cfg.freeze_batchnorm.then(|| {
                 "frozen: trained with the running statistics it started from, unchanged".into()
             }),
@@ -462,6 +471,7 @@ fn assemble(
     teachers: &[Teacher],
     distill_on: Option<&[usize]>,
     loss: LossSettings,
+    style: TargetStyle,
 ) -> Result<Batch> {
     let plane = spec.input_size * spec.input_size;
     let mut b = Batch {
@@ -477,14 +487,15 @@ fn assemble(
     for it in items {
         let src = &sources[it.source];
         let raw = src.load(it.index)?;
-        let p = prepare(&raw.frame, &raw.rects, src.pipeline(), spec, it.aug).map_err(|e| {
-            Error::invalid(format!(
-                "{} sample {} ({}): {e}",
-                src.describe(),
-                it.index,
-                raw.id
-            ))
-        })?;
+        let p =
+            prepare(&raw.frame, &raw.rects, src.pipeline(), spec, it.aug, style).map_err(|e| {
+                Error::invalid(format!(
+                    "{} sample {} ({}): {e}",
+                    src.describe(),
+                    it.index,
+                    raw.id
+                ))
+            })?;
         b.input.extend_from_slice(&p.input);
         let t = p.targets;
         for (dst, m) in b.maps.iter_mut().zip([t.pos, t.cos, t.sin, t.width]) {
@@ -548,7 +559,16 @@ fn validate(
     };
     let mut correct = 0usize;
     for chunk in items.chunks(cfg.batch_size) {
-        let b = assemble(sources, chunk, spec, &[], None, LossSettings::default())?;
+        // Validation scores the rectangles, not the maps: any target style.
+        let b = assemble(
+            sources,
+            chunk,
+            spec,
+            &[],
+            None,
+            LossSettings::default(),
+            TargetStyle::REFERENCE,
+        )?;
         let x = Tensor::from_slice(&b.input, (b.n, spec.in_channels(), s, s), device)?;
         let out = net.forward_t(&x, false)?;
         for i in 0..b.n {

@@ -407,6 +407,36 @@ fn cli_train_end_to_end() {
         assert!(err.contains(why), "{err}");
     }
 
+    // The target style is part of the run: on the card, in the fingerprint.
+    let styled = common::temp_dir("train", "cli-target-style");
+    let style = ["--min-target-length", "4", "--narrowest-last"];
+    let mut a = vec!["--out", styled.to_str().unwrap()];
+    a.extend_from_slice(&style);
+    let o = run(&a, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let card = std::fs::read_to_string(styled.join("last.card.toml")).unwrap();
+    assert!(
+        card.contains(
+            "targets = \"grasp regions at least 4 px long, narrowest opening drawn last\""
+        ),
+        "{card}"
+    );
+    let o = run(&["--resume", styled.to_str().unwrap()], "2");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("different run"), "{err}");
+    let mut a = vec!["--resume", styled.to_str().unwrap()];
+    a.extend_from_slice(&style);
+    let o = run(&a, "2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = run(
+        &["--out", styled.to_str().unwrap(), "--min-target-length=-1"],
+        "1",
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--min-target-length must be"), "{err}");
+
     // Bad input is a clear error with exit code 2, not a panic.
     let o = run(
         &[

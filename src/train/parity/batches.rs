@@ -15,7 +15,7 @@ use crate::model::ModelSpec;
 use crate::rng::Rng;
 use crate::train::augment::{prepare, Aug};
 use crate::train::step::Batch;
-use crate::train::targets::draw_targets;
+use crate::train::targets::{draw_targets, TargetStyle};
 use crate::train::{sources, Prepared};
 
 /// Write a batches file (see the module docs).
@@ -134,7 +134,14 @@ pub fn dataset_batches(
             let samples = (b * n..(b + 1) * n)
                 .map(|i| {
                     let s = src.load(i)?;
-                    prepare(&s.frame, &s.rects, src.pipeline(), spec, Aug::NONE)
+                    prepare(
+                        &s.frame,
+                        &s.rects,
+                        src.pipeline(),
+                        spec,
+                        Aug::NONE,
+                        TargetStyle::REFERENCE,
+                    )
                 })
                 .collect::<Result<Vec<_>>>()?;
             Ok(pack(samples))
@@ -169,7 +176,7 @@ pub fn synthetic_batches(spec: &ModelSpec, n: usize, count: usize, seed: u64) ->
                         )
                     })
                     .collect();
-                let t = draw_targets(&rects, size, spec.width_scale);
+                let t = draw_targets(&rects, size, spec.width_scale, TargetStyle::REFERENCE);
                 for (dst, src) in b.maps.iter_mut().zip([t.pos, t.cos, t.sin, t.width]) {
                     dst.extend(src);
                 }
