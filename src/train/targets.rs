@@ -55,12 +55,6 @@ impl TargetStyle {
     }
 }
 
-impl Default for TargetStyle {
-    fn default() -> Self {
-        TargetStyle::REFERENCE
-    }
-}
-
 impl std::fmt::Display for TargetStyle {
     /// As the run fingerprint and the card name it; empty for the reference.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
